@@ -1,0 +1,1 @@
+"""Loopy loop closer: bag-of-words place recognition, submap registration, robust pose graph optimization."""

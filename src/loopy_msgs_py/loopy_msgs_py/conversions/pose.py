@@ -1,0 +1,113 @@
+"""PoseStamped / Odometry / Path <-> 4x4 matrices.
+
+Inside Loopy a pose is a 4x4 camera-to-world matrix T_wc whose camera frame is the REP-103 optical frame
+(x right, y down, z forward; the OpenCV convention), world = frame ``map``. These messages carry the pose of
+``camera_color_optical_frame`` in ``map``, so the conversion is the identity on axes; code that renders in
+the OpenGL convention (x right, y up, z backward) multiplies by ``OPTICAL_TO_OPENGL``.
+"""
+from __future__ import annotations
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Pose, PoseStamped
+from nav_msgs.msg import Odometry, Path
+from scipy.spatial.transform import Rotation
+
+from . import ConversionError
+
+OPTICAL_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def _check_matrix(T: np.ndarray) -> np.ndarray:
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise ConversionError(f'expected a finite 4x4 matrix, got shape {T.shape}')
+    R = T[:3, :3]
+    if np.abs(R @ R.T - np.eye(3)).max() > 1e-4 or np.linalg.det(R) < 0:
+        raise ConversionError('the rotation block is not a proper rotation')
+    return T
+
+
+def pose_to_matrix(pose: Pose) -> np.ndarray:
+    q = np.array([pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w])
+    t = np.array([pose.position.x, pose.position.y, pose.position.z])
+    n = np.linalg.norm(q)
+    if not (np.isfinite(q).all() and np.isfinite(t).all()) or abs(n - 1.0) > 1e-3:
+        raise ConversionError(f'pose has a non-unit or non-finite quaternion (|q| = {n:.6f})')
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(q / n).as_matrix()
+    T[:3, 3] = t
+    return T
+
+
+def matrix_to_pose(T: np.ndarray) -> Pose:
+    T = _check_matrix(T)
+    q = Rotation.from_matrix(T[:3, :3]).as_quat()
+    pose = Pose()
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in T[:3, 3])
+    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (float(v) for v in q)
+    return pose
+
+
+def pose_stamped_to_matrix(msg: PoseStamped) -> np.ndarray:
+    return pose_to_matrix(msg.pose)
+
+
+def matrix_to_pose_stamped(T: np.ndarray, stamp: Time | None = None, frame_id: str = 'map') -> PoseStamped:
+    msg = PoseStamped()
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.pose = matrix_to_pose(T)
+    return msg
+
+
+def odometry_to_matrix(msg: Odometry) -> np.ndarray:
+    return pose_to_matrix(msg.pose.pose)
+
+
+def matrix_to_odometry(T: np.ndarray, stamp: Time | None = None, frame_id: str = 'map',
+                       child_frame_id: str = 'camera_color_optical_frame') -> Odometry:
+    msg = Odometry()
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    msg.pose.pose = matrix_to_pose(T)
+    return msg
+
+
+def path_to_matrices(msg: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps in seconds (N,), poses (N, 4, 4))."""
+    stamps = np.array([stamp_to_sec(p.header.stamp) for p in msg.poses])
+    poses = np.array([pose_to_matrix(p.pose) for p in msg.poses]).reshape(-1, 4, 4)
+    return stamps, poses
+
+
+def matrices_to_path(stamps_sec, poses, frame_id: str = 'map', stamp: Time | None = None) -> Path:
+    msg = Path()
+    msg.header.frame_id = frame_id
+    if len(stamps_sec) != len(poses):
+        raise ConversionError(f'{len(stamps_sec)} stamps for {len(poses)} poses')
+    msg.poses = [matrix_to_pose_stamped(T, sec_to_stamp(s), frame_id) for s, T in zip(stamps_sec, poses)]
+    if stamp is not None:
+        msg.header.stamp = stamp
+    elif msg.poses:
+        msg.header.stamp = msg.poses[-1].header.stamp
+    return msg
+
+
+def stamp_to_sec(stamp: Time) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int) -> Time:
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def sec_to_stamp(sec: float) -> Time:
+    return ns_to_stamp(int(round(float(sec) * 1e9)))

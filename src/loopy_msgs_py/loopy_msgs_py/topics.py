@@ -1,0 +1,59 @@
+"""Topic names, frame ids and QoS profiles of the Loopy graph (see docs/interfaces.md)."""
+from __future__ import annotations
+
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+
+# Sensor input (a camera driver's or the bag player's defaults).
+COLOR_IMAGE = '/camera/color/image_raw'
+DEPTH_IMAGE = '/camera/depth/image_raw'
+COLOR_INFO = '/camera/color/camera_info'
+GROUND_TRUTH_POSE = '/ground_truth/pose'
+CLOCK = '/clock'
+
+# Graph outputs and internal traffic.
+POSE = '/loopy/pose'
+ODOMETRY = '/loopy/odometry'
+PATH = '/loopy/path'
+KEYFRAMES = '/loopy/keyframes'
+ACTIVE_SUBMAP_MODEL = '/loopy/active_submap/model'
+ACTIVE_SUBMAP_DECODERS = '/loopy/active_submap/decoders'
+SUBMAP_CLOUDS = '/loopy/submaps/cloud'
+MAP_CLOUD = '/loopy/map'
+CORRECTIONS = '/loopy/corrections'
+LOOP_MARKERS = '/loopy/loop_closures/markers'
+LOOP_STATUS = '/loopy/loop_closer/status'
+PLAYER_ACK = '/loopy/ack'
+
+# Frames (REP-105 / REP-103).
+MAP_FRAME = 'map'
+CAMERA_OPTICAL_FRAME = 'camera_color_optical_frame'
+
+
+def submap_frame(submap_id: int) -> str:
+    return f'submap_{int(submap_id)}'
+
+
+def sensor_qos(depth: int = 5) -> QoSProfile:
+    """Live camera input: best effort, keep last; a late frame is worth less than a fresh one."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+
+
+def bag_qos(depth: int = 100) -> QoSProfile:
+    """Bag replay and graph-internal streams: reliable, so regression runs lose nothing."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def latched_qos() -> QoSProfile:
+    """Models, maps and corrections: the newest value reaches late joiners (reliable + transient local)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def qos_by_name(name: str) -> QoSProfile:
+    """QoS from a parameter value: 'sensor', 'reliable' or 'latched'."""
+    table = {'sensor': sensor_qos, 'reliable': bag_qos, 'latched': latched_qos}
+    if name not in table:
+        raise ValueError(f"unknown QoS '{name}', expected one of {sorted(table)}")
+    return table[name]()
