@@ -22,7 +22,7 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -m pip install -q -r requirements.txt
   for pkg in src/*/; do
-    .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e "$pkg"
+    .venv/bin/python -m pip install -q --no-deps --no-build-isolation --config-settings editable_mode=compat -e "$pkg"
   done
   .venv/bin/python -m pip check
   echo "$want" > "$stamp"

@@ -143,7 +143,7 @@ def numpy_to_compressed(arr: np.ndarray, fmt: str = 'jpeg', stamp=None, frame_id
         msg.header.stamp = stamp
     msg.header.frame_id = frame_id
     if arr.dtype == np.uint16 and arr.ndim == 2:
-        ok, buf = cv2.imencode('.png', arr)
+        ok, buf = cv2.imencode('.png', arr, [cv2.IMWRITE_PNG_COMPRESSION, 9])
         msg.format = '16UC1; compressedDepth png'
         payload = _DEPTH_HEADER.pack(0, 0.0, 0.0) + buf.tobytes()
     elif arr.dtype == np.uint8 and arr.ndim == 3 and arr.shape[2] == 3:

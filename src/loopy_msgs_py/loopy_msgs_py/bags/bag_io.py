@@ -1,0 +1,201 @@
+"""Write datasets to rosbag2 bags and read frames back.
+
+Messages are built as rclpy types and serialized with rclpy's CDR, then stored through rosbags (no
+rosbag2_py here). Bags in images may hold raw ``image_raw`` topics or their image_transport-style
+compressed twins (``.../compressed`` jpeg/png colour, ``.../compressedDepth`` 16-bit png depth).
+"""
+from __future__ import annotations
+
+import importlib
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+from rosbags.typesys import Stores, get_typestore
+from sensor_msgs.msg import CameraInfo, CompressedImage
+
+from .. import topics
+from ..camera_model import Intrinsics
+from ..conversions.camera_info import camera_info_to_intrinsics, intrinsics_to_camera_info
+from ..conversions.image import (compressed_to_numpy, depth_to_image, depth_to_metres, image_to_depth,
+                                 image_to_rgb, numpy_to_compressed, numpy_to_image)
+from ..conversions.pose import matrix_to_pose_stamped, pose_stamped_to_matrix, sec_to_stamp, stamp_to_ns
+from ..datasets.frame import Frame, RGBDDataset
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+COMPRESSED_SUFFIX = {'color': '/compressed', 'depth': '/compressedDepth'}
+
+def get_message(msgtype: str) -> type:
+    """The rclpy class of 'pkg/msg/Name' (rosidl_runtime_py is not installable here)."""
+    pkg, kind, name = msgtype.split('/')
+    if kind != 'msg':
+        raise ValueError(f'not a message type: {msgtype}')
+    return getattr(importlib.import_module(f'{pkg}.msg'), name)
+
+
+def msgtype_name(msg) -> str:
+    """'sensor_msgs/msg/Image' for an rclpy message instance or class."""
+    cls = msg if isinstance(msg, type) else type(msg)
+    return f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
+
+class BagWriter:
+    """Thin rosbags Writer that takes rclpy messages (or pre-serialized CDR) and creates connections lazily."""
+
+    def __init__(self, path: str | Path, storage: str = 'mcap', compress: bool = False):
+        self.path = Path(path)
+        self.single_file = self.path.suffix == '.mcap'
+        if self.path.exists():
+            raise FileExistsError(f'{self.path} exists already')
+        if storage not in ('mcap', 'sqlite3'):
+            raise ValueError(f"storage must be 'mcap' or 'sqlite3', got {storage!r}")
+        if self.single_file and storage != 'mcap':
+            raise ValueError('a .mcap output path needs mcap storage')
+        self._dir = Path(tempfile.mkdtemp(prefix='.bag-', dir=self.path.parent)) / self.path.stem \
+            if self.single_file else self.path
+        plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+        self._writer = Writer(self._dir, version=9, storage_plugin=plugin)
+        if compress:
+            mode = CompressionMode.STORAGE if storage == 'mcap' else CompressionMode.MESSAGE
+            self._writer.set_compression(mode, CompressionFormat.ZSTD)
+        self._writer.open()
+        self._connections: dict[str, object] = {}
+        self.count = 0
+
+    def add_topic(self, topic: str, msgtype: str) -> None:
+        if topic not in self._connections:
+            self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=TYPESTORE)
+
+    def write(self, topic: str, msg, stamp_ns: int) -> None:
+        self.add_topic(topic, msgtype_name(msg))
+        self._writer.write(self._connections[topic], int(stamp_ns), serialize_message(msg))
+        self.count += 1
+
+    def write_raw(self, topic: str, msgtype: str, data: bytes, stamp_ns: int) -> None:
+        self.add_topic(topic, msgtype)
+        self._writer.write(self._connections[topic], int(stamp_ns), data)
+        self.count += 1
+
+    def close(self) -> Path:
+        self._writer.close()
+        if self.single_file:
+            (mcap,) = self._dir.glob('*.mcap')
+            shutil.move(str(mcap), self.path)
+            shutil.rmtree(self._dir.parent)
+        return self.path
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+def write_dataset_bag(dataset: RGBDDataset, out: str | Path, storage: str = 'mcap',
+                      depth_encoding: str = '16UC1', compressed_images: bool = False,
+                      color_format: str = 'jpeg', jpeg_quality: int = 90, progress=None,
+                      frame_id: str = topics.CAMERA_OPTICAL_FRAME) -> Path:
+    """One bag with colour, depth, camera_info and ground-truth pose per frame, stamped with dataset time."""
+    with BagWriter(out, storage, compress=True) as bag:
+        info = intrinsics_to_camera_info(dataset.intrinsics, frame_id=frame_id)
+        for i in range(len(dataset)):
+            f = dataset[i]
+            stamp = sec_to_stamp(f.stamp)
+            ns = stamp_to_ns(stamp)
+            if compressed_images:
+                color = numpy_to_compressed(f.rgb, color_format, stamp, frame_id, jpeg_quality)
+                bag.write(topics.COLOR_IMAGE + COMPRESSED_SUFFIX['color'], color, ns)
+                mm = np.clip(np.rint(f.depth * 1000.0), 0, 65535).astype(np.uint16)
+                bag.write(topics.DEPTH_IMAGE + COMPRESSED_SUFFIX['depth'],
+                          numpy_to_compressed(mm, stamp=stamp, frame_id=frame_id), ns)
+            else:
+                bag.write(topics.COLOR_IMAGE, numpy_to_image(f.rgb, 'rgb8', stamp, frame_id), ns)
+                bag.write(topics.DEPTH_IMAGE, depth_to_image(f.depth, depth_encoding, stamp, frame_id), ns)
+            info.header.stamp = stamp
+            bag.write(topics.COLOR_INFO, info, ns)
+            if f.gt_pose is not None:
+                bag.write(topics.GROUND_TRUTH_POSE, matrix_to_pose_stamped(f.gt_pose, stamp, topics.MAP_FRAME), ns)
+            if progress:
+                progress(i + 1, len(dataset))
+    return Path(out)
+
+@dataclass
+class BagMessage:
+    topic: str
+    msgtype: str
+    stamp_ns: int      # bag (log) time
+    data: bytes        # CDR
+
+    def decode(self):
+        return deserialize_message(self.data, get_message(self.msgtype))
+
+def iter_bag(path: str | Path, topics_filter: set[str] | None = None) -> Iterator[BagMessage]:
+    with Reader(path) as reader:
+        conns = [c for c in reader.connections if topics_filter is None or c.topic in topics_filter]
+        for conn, ts, data in reader.messages(connections=conns):
+            yield BagMessage(conn.topic, conn.msgtype, ts, bytes(data))
+
+def bag_topics(path: str | Path) -> dict[str, tuple[str, int]]:
+    """topic -> (msgtype, message count)."""
+    with Reader(path) as reader:
+        out: dict[str, tuple[str, int]] = {}
+        for c in reader.connections:
+            t, n = out.get(c.topic, (c.msgtype, 0))
+            out[c.topic] = (t, n + c.msgcount)
+        return out
+
+def decode_color(msg) -> np.ndarray:
+    if isinstance(msg, CompressedImage):
+        arr, enc = compressed_to_numpy(msg)
+        return arr if enc == 'rgb8' else np.repeat((arr >> 8).astype(np.uint8)[..., None], 3, axis=2)
+    return image_to_rgb(msg)
+
+def decode_depth(msg) -> np.ndarray:
+    if isinstance(msg, CompressedImage):
+        arr, enc = compressed_to_numpy(msg)
+        return depth_to_metres(arr, enc)
+    return image_to_depth(msg)
+
+def decompressed(msg):
+    """A CompressedImage turned into the raw Image a camera driver would have published."""
+    if not isinstance(msg, CompressedImage):
+        return msg
+    arr, enc = compressed_to_numpy(msg)
+    return numpy_to_image(arr, enc, msg.header.stamp, msg.header.frame_id)
+
+def read_bag_frames(path: str | Path) -> tuple[list[Frame], Intrinsics | None]:
+    """All frames of a camera bag, joined by exact header stamp (raw or compressed image topics)."""
+    color_topics = {topics.COLOR_IMAGE, topics.COLOR_IMAGE + COMPRESSED_SUFFIX['color']}
+    depth_topics = {topics.DEPTH_IMAGE, topics.DEPTH_IMAGE + COMPRESSED_SUFFIX['depth']}
+    colors, depths, poses = {}, {}, {}
+    intr = None
+    for m in iter_bag(path, color_topics | depth_topics | {topics.COLOR_INFO, topics.GROUND_TRUTH_POSE}):
+        msg = m.decode()
+        key = stamp_to_ns(msg.header.stamp)
+        if m.topic in color_topics:
+            colors[key] = msg
+        elif m.topic in depth_topics:
+            depths[key] = msg
+        elif m.topic == topics.GROUND_TRUTH_POSE:
+            poses[key] = pose_stamped_to_matrix(msg)
+        elif intr is None and isinstance(msg, CameraInfo):
+            intr = camera_info_to_intrinsics(msg)
+    frames = []
+    for i, key in enumerate(sorted(set(colors) & set(depths))):
+        frames.append(Frame(i, key * 1e-9, decode_color(colors[key]), decode_depth(depths[key]), intr,
+                            poses.get(key)))
+    return frames, intr
+
+def read_ground_truth(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps in s, poses (N, 4, 4)) from a bag's /ground_truth/pose topic."""
+    stamps, poses = [], []
+    for m in iter_bag(path, {topics.GROUND_TRUTH_POSE}):
+        msg = m.decode()
+        stamps.append(stamp_to_ns(msg.header.stamp) * 1e-9)
+        poses.append(pose_stamped_to_matrix(msg))
+    return np.array(stamps), np.array(poses).reshape(-1, 4, 4)
+

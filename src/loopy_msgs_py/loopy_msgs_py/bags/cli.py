@@ -1,0 +1,95 @@
+"""loopy-bag: dataset folders to rosbag2 bags (mcap or sqlite3), and bags back to folders."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+from scipy.spatial.transform import Rotation
+
+from ..datasets import open_dataset
+from .bag_io import bag_topics, read_bag_frames, write_dataset_bag
+
+
+def _progress(i, n):
+    if i % 100 == 0 or i == n:
+        print(f'{i}/{n} frames', file=sys.stderr)
+
+
+def cmd_convert(a) -> int:
+    ds = open_dataset(a.dataset, a.layout)
+    if a.max_frames:
+        for attr in ('rgb_paths', 'depth_paths', 'stamps', 'gt_poses'):
+            setattr(ds, attr, getattr(ds, attr)[:a.max_frames])
+    out = write_dataset_bag(ds, a.out, a.storage, a.depth_encoding, a.compressed, a.color_format,
+                            a.jpeg_quality, _progress)
+    mesh = Path(a.dataset) / 'gt_mesh.ply'
+    if mesh.exists() and out.is_dir():
+        (out / 'gt_mesh.ply').write_bytes(mesh.read_bytes())
+    print(out)
+    return 0
+
+
+def cmd_info(a) -> int:
+    for topic, (msgtype, n) in sorted(bag_topics(a.bag).items()):
+        print(f'{topic:45s} {msgtype:35s} {n}')
+    return 0
+
+
+def cmd_export(a) -> int:
+    """Bag -> TUM layout (rgb/, depth/ at factor 5000, groundtruth.txt, intrinsics.yaml)."""
+    frames, intr = read_bag_frames(a.bag)
+    out = Path(a.out)
+    (out / 'rgb').mkdir(parents=True, exist_ok=True)
+    (out / 'depth').mkdir(parents=True, exist_ok=True)
+    rgb_l, dep_l, gt_l = [], [], []
+    for f in frames:
+        name = f'{f.stamp:.6f}.png'
+        cv2.imwrite(str(out / 'rgb' / name), f.rgb[..., ::-1])
+        cv2.imwrite(str(out / 'depth' / name), np.clip(np.rint(f.depth * 5000), 0, 65535).astype(np.uint16))
+        rgb_l.append(f'{f.stamp:.6f} rgb/{name}')
+        dep_l.append(f'{f.stamp:.6f} depth/{name}')
+        if f.gt_pose is not None:
+            q = Rotation.from_matrix(f.gt_pose[:3, :3]).as_quat()
+            gt_l.append(f'{f.stamp:.6f} ' + ' '.join(f'{v:.9f}' for v in (*f.gt_pose[:3, 3], *q)))
+    (out / 'rgb.txt').write_text('\n'.join(rgb_l) + '\n')
+    (out / 'depth.txt').write_text('\n'.join(dep_l) + '\n')
+    if gt_l:
+        (out / 'groundtruth.txt').write_text('\n'.join(gt_l) + '\n')
+    if intr is not None:
+        (out / 'intrinsics.yaml').write_text(yaml.safe_dump(intr.to_dict(), sort_keys=False))
+    print(f'{len(frames)} frames -> {out}')
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='loopy-bag', description=__doc__)
+    sub = ap.add_subparsers(dest='cmd', required=True)
+    c = sub.add_parser('convert', help='dataset folder (TUM, Replica, ScanNet) -> bag')
+    c.add_argument('dataset')
+    c.add_argument('out', help='bag folder, or a .mcap file')
+    c.add_argument('--layout', choices=['tum', 'replica', 'scannet'], help='default: detected')
+    c.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
+    c.add_argument('--depth-encoding', choices=['16UC1', '32FC1'], default='16UC1')
+    c.add_argument('--compressed', action='store_true',
+                   help='store .../compressed colour and .../compressedDepth png depth instead of raw images')
+    c.add_argument('--color-format', choices=['jpeg', 'png'], default='jpeg')
+    c.add_argument('--jpeg-quality', type=int, default=90)
+    c.add_argument('--max-frames', type=int, default=0)
+    c.set_defaults(func=cmd_convert)
+    i = sub.add_parser('info', help='topics, types and counts')
+    i.add_argument('bag')
+    i.set_defaults(func=cmd_info)
+    e = sub.add_parser('export', help='bag -> TUM layout folder')
+    e.add_argument('bag')
+    e.add_argument('out')
+    e.set_defaults(func=cmd_export)
+    a = ap.parse_args(argv)
+    return a.func(a)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

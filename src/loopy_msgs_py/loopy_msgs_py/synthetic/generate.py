@@ -1,0 +1,69 @@
+"""Write a synthetic sequence in TUM-RGBD layout, plus gt_mesh.ply, intrinsics.yaml and scene.yaml."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import open3d as o3d
+import yaml
+from scipy.spatial.transform import Rotation
+
+from ..camera_model import Intrinsics
+from .noise import kinect_depth_noise
+from .renderer import RoomRenderer
+from .room import build_room
+from .trajectory import loop_trajectory
+
+START_STAMP = 1_700_000_000.0
+
+
+@dataclass
+class SequenceSpec:
+    frames: int = 300
+    width: int = 320
+    height: int = 240
+    fov_x_deg: float = 63.0
+    fps: float = 30.0
+    seed: int = 0
+    noise: bool = True
+
+    def intrinsics(self) -> Intrinsics:
+        f = self.width / 2 / np.tan(np.deg2rad(self.fov_x_deg) / 2)
+        return Intrinsics(self.width, self.height, float(f), float(f), self.width / 2 - 0.5, self.height / 2 - 0.5)
+
+
+def generate_sequence(out: str | Path, spec: SequenceSpec = SequenceSpec(), progress=None) -> Path:
+    out = Path(out)
+    (out / 'rgb').mkdir(parents=True, exist_ok=True)
+    (out / 'depth').mkdir(parents=True, exist_ok=True)
+    intr = spec.intrinsics()
+    room = build_room(spec.seed)
+    renderer = RoomRenderer(room, intr)
+    poses = loop_trajectory(spec.frames, seed=spec.seed)
+    rng = np.random.default_rng(spec.seed + 12345)
+    rgb_lines, depth_lines, gt_lines = [], [], []
+    for i, T in enumerate(poses):
+        stamp = START_STAMP + i / spec.fps
+        rgb, depth, cos_inc = renderer.render(T)
+        if spec.noise:
+            depth = kinect_depth_noise(depth, cos_inc, rng)
+        name = f'{stamp:.6f}.png'
+        cv2.imwrite(str(out / 'rgb' / name), rgb[..., ::-1])
+        cv2.imwrite(str(out / 'depth' / name), np.clip(np.rint(depth * 5000.0), 0, 65535).astype(np.uint16))
+        rgb_lines.append(f'{stamp:.6f} rgb/{name}')
+        depth_lines.append(f'{stamp:.6f} depth/{name}')
+        q = Rotation.from_matrix(T[:3, :3]).as_quat()
+        gt_lines.append(f'{stamp:.6f} ' + ' '.join(f'{v:.9f}' for v in (*T[:3, 3], *q)))
+        if progress:
+            progress(i + 1, spec.frames)
+    header = '# synthetic Loopy room, seed {}\n# timestamp {}\n'
+    (out / 'rgb.txt').write_text(header.format(spec.seed, 'filename') + '\n'.join(rgb_lines) + '\n')
+    (out / 'depth.txt').write_text(header.format(spec.seed, 'filename') + '\n'.join(depth_lines) + '\n')
+    (out / 'groundtruth.txt').write_text(header.format(spec.seed, 'tx ty tz qx qy qz qw') + '\n'.join(gt_lines) + '\n')
+    (out / 'intrinsics.yaml').write_text(yaml.safe_dump(intr.to_dict(), sort_keys=False))
+    (out / 'scene.yaml').write_text(yaml.safe_dump({'generator': 'loopy_msgs_py.synthetic', **asdict(spec)},
+                                                   sort_keys=False))
+    o3d.io.write_triangle_mesh(str(out / 'gt_mesh.ply'), room.gt_mesh())
+    return out
