@@ -39,9 +39,10 @@ def sensor_qos(depth: int = 5) -> QoSProfile:
                       reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
 
 
-def bag_qos(depth: int = 100) -> QoSProfile:
-    """Bag replay and graph-internal streams: reliable, so regression runs lose nothing."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+def bag_qos() -> QoSProfile:
+    """Bag replay and graph-internal streams: reliable keep-all, so a slow reader loses nothing
+    (a fast writer is held back instead)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 

@@ -1,0 +1,127 @@
+"""bag_player_node: replays a bag onto DDS (rate, /clock, offset, duration, lockstep).
+
+Messages go out as the stored CDR bytes; image_transport-style compressed image topics are decoded and
+published raw on their base topic (``.../image_raw``), as a camera driver would. In lockstep mode a
+frame (all messages sharing one bag time) is published only after ``ack_topic`` has acknowledged the
+previous frame's stamp, so regression runs are deterministic whatever the CPU speed.
+"""
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message, serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CompressedImage
+from std_msgs.msg import Header
+
+from .. import topics
+from ..conversions.pose import ns_to_stamp, stamp_to_ns
+from ..node_runtime import run_node
+from .bag_io import COMPRESSED_SUFFIX, decompressed, get_message, iter_bag
+
+
+class BagPlayer(Node):
+    def __init__(self):
+        super().__init__('bag_player')
+        self.declare_parameter('bag', '')
+        self.declare_parameter('rate', 1.0)            # 0: as fast as possible
+        self.declare_parameter('start_offset', 0.0)    # seconds from the bag start
+        self.declare_parameter('duration', 0.0)        # seconds; 0: to the end
+        self.declare_parameter('publish_clock', True)
+        self.declare_parameter('lockstep', False)
+        self.declare_parameter('ack_topic', topics.PLAYER_ACK)
+        self.declare_parameter('ack_timeout', 120.0)   # seconds before a missing ack is logged and skipped
+        self.declare_parameter('decompress', True)
+        self.declare_parameter('wait_for_subscribers', 0)  # publish only once this many nodes listen
+        self.declare_parameter('topics', [''])
+        self.declare_parameter('qos', 'reliable')
+        p = lambda n: self.get_parameter(n).value  # noqa: E731
+        bag = p('bag')
+        if not bag:
+            raise ValueError("parameter 'bag' is required")
+        self.rate, self.lockstep = float(p('rate')), bool(p('lockstep'))
+        if self.rate < 0:
+            raise ValueError(f'rate must be >= 0, got {self.rate}')
+        self.ack_timeout = float(p('ack_timeout'))
+        self.decompress = bool(p('decompress'))
+        wanted = {t for t in p('topics') if t} or None
+        qos = topics.qos_by_name(p('qos'))
+        self.frames = self._load(bag, wanted, float(p('start_offset')), float(p('duration')))
+        self.publishers_ = {}
+        for out_topic, msgtype in {(o, t) for f in self.frames for o, t, _ in f[1]}:
+            self.publishers_[out_topic] = self.create_publisher(get_message(msgtype), out_topic, qos)
+        self.clock_pub = self.create_publisher(Clock, topics.CLOCK, 10) if p('publish_clock') else None
+        self.acked: set[int] = set()
+        if self.lockstep:
+            self.create_subscription(Header, p('ack_topic'), self._on_ack, topics.bag_qos())
+        self.wait_for = int(p('wait_for_subscribers'))
+        self.index = 0
+        self.published_frames = 0
+        self.done = False
+        self.get_logger().info(f'{bag}: {len(self.frames)} frames on {len(self.publishers_)} topics, '
+                               f'rate {self.rate or "max"}, lockstep {self.lockstep}')
+
+    def _load(self, bag, wanted, offset, duration):
+        groups: dict[int, list] = defaultdict(list)
+        for m in iter_bag(bag, wanted):
+            out_topic, msgtype, data = m.topic, m.msgtype, m.data
+            if self.decompress and msgtype == 'sensor_msgs/msg/CompressedImage':
+                for suffix in COMPRESSED_SUFFIX.values():
+                    if out_topic.endswith(suffix):
+                        msg = decompressed(deserialize_message(data, CompressedImage))
+                        out_topic, msgtype, data = out_topic[:-len(suffix)], 'sensor_msgs/msg/Image', \
+                            serialize_message(msg)
+            groups[m.stamp_ns].append((out_topic, msgtype, data))
+        stamps = sorted(groups)
+        if not stamps:
+            return []
+        t0 = stamps[0] + int(offset * 1e9)
+        t1 = t0 + int(duration * 1e9) if duration > 0 else stamps[-1]
+        return [(s, groups[s]) for s in stamps if t0 <= s <= t1]
+
+    def _on_ack(self, msg: Header):
+        self.acked.add(stamp_to_ns(msg.stamp))
+
+    def _subscribers_ready(self) -> bool:
+        return all(pub.get_subscription_count() >= self.wait_for for pub in self.publishers_.values())
+
+    def run(self, spin_once) -> None:
+        """Publish every frame; ``spin_once`` services callbacks (acks) while waiting."""
+        while self.wait_for and not self._subscribers_ready():
+            spin_once(0.1)
+        wall0, bag0 = time.monotonic(), self.frames[0][0] if self.frames else 0
+        prev_stamp = None
+        for stamp, msgs in self.frames:
+            if self.lockstep and prev_stamp is not None:
+                deadline = time.monotonic() + self.ack_timeout
+                while prev_stamp not in self.acked and time.monotonic() < deadline:
+                    spin_once(0.01)
+                if prev_stamp not in self.acked:
+                    self.get_logger().warning(f'no ack for stamp {prev_stamp} within {self.ack_timeout} s')
+            elif self.rate > 0:
+                target = wall0 + (stamp - bag0) * 1e-9 / self.rate
+                while (delay := target - time.monotonic()) > 0:
+                    spin_once(min(delay, 0.05))
+            if self.clock_pub is not None:
+                self.clock_pub.publish(Clock(clock=ns_to_stamp(stamp)))
+            for out_topic, _, data in msgs:
+                self.publishers_[out_topic].publish(data)
+            self.published_frames += 1
+            prev_stamp = stamp
+            spin_once(0.0)
+        if self.lockstep and prev_stamp is not None:
+            deadline = time.monotonic() + self.ack_timeout
+            while prev_stamp not in self.acked and time.monotonic() < deadline:
+                spin_once(0.01)
+        self.get_logger().info(f'finished: {self.published_frames} frames published')
+        self.done = True
+
+
+def main(args=None) -> int:
+    return run_node(BagPlayer, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

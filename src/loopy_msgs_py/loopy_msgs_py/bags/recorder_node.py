@@ -1,0 +1,83 @@
+"""bag_recorder_node: writes chosen (or all) DDS topics to a rosbag2 bag (mcap by default).
+
+Topics are discovered as they appear; each subscription copies its publishers' QoS (best effort if any
+publisher is best effort, transient local if all are) so latched topics are caught and best-effort
+streams still match. Messages are stored as received CDR bytes, stamped with receive time.
+"""
+from __future__ import annotations
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from ..node_runtime import run_node
+from .bag_io import TYPESTORE, BagWriter, get_message
+
+ALWAYS_EXCLUDED = {'/rosout', '/parameter_events'}
+
+
+class BagRecorder(Node):
+    def __init__(self):
+        super().__init__('bag_recorder')
+        self.declare_parameter('output', '')
+        self.declare_parameter('topics', [''])     # empty: every topic
+        self.declare_parameter('exclude', [''])
+        self.declare_parameter('storage', 'mcap')
+        self.declare_parameter('compress', False)
+        self.declare_parameter('discovery_period', 0.25)
+        p = lambda n: self.get_parameter(n).value  # noqa: E731
+        if not p('output'):
+            raise ValueError("parameter 'output' is required")
+        self.wanted = {t for t in p('topics') if t}
+        self.excluded = ALWAYS_EXCLUDED | {t for t in p('exclude') if t}
+        self.writer = BagWriter(p('output'), p('storage'), bool(p('compress')))
+        self.subs = {}
+        self.counts: dict[str, int] = {}
+        self._warned: set[str] = set()
+        self.create_timer(float(p('discovery_period')), self._discover)
+        self._discover()
+        self.get_logger().info(f"recording {sorted(self.wanted) or 'all topics'} to {p('output')}")
+
+    def _qos_for(self, topic: str) -> QoSProfile | None:
+        infos = self.get_publishers_info_by_topic(topic)
+        if not infos:
+            return None
+        best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos)
+        latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+        return QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
+                          reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self.subs or topic in self.excluded or (self.wanted and topic not in self.wanted):
+                continue
+            msgtype = types[0]
+            if msgtype not in TYPESTORE.fielddefs:
+                if topic not in self._warned:
+                    self.get_logger().warning(f'{topic}: type {msgtype} unknown to the bag typestore, skipped')
+                    self._warned.add(topic)
+                continue
+            qos = self._qos_for(topic)
+            if qos is None:
+                continue
+            self.writer.add_topic(topic, msgtype)
+            self.counts[topic] = 0
+            self.subs[topic] = self.create_subscription(
+                get_message(msgtype), topic, lambda data, t=topic, m=msgtype: self._on_msg(t, m, data), qos, raw=True)
+
+    def _on_msg(self, topic: str, msgtype: str, data: bytes) -> None:
+        self.writer.write_raw(topic, msgtype, data, self.get_clock().now().nanoseconds)
+        self.counts[topic] += 1
+
+    def finish(self) -> None:
+        path = self.writer.close()
+        summary = ', '.join(f'{t}: {n}' for t, n in sorted(self.counts.items()))
+        self.get_logger().info(f'wrote {path} ({summary})')
+
+
+def main(args=None) -> int:
+    return run_node(BagRecorder, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
