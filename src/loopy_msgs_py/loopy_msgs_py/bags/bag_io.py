@@ -136,6 +136,8 @@ class BagMessage:
 def iter_bag(path: str | Path, topics_filter: set[str] | None = None) -> Iterator[BagMessage]:
     with Reader(path) as reader:
         conns = [c for c in reader.connections if topics_filter is None or c.topic in topics_filter]
+        if not conns:  # rosbags reads every connection when given none
+            return
         for conn, ts, data in reader.messages(connections=conns):
             yield BagMessage(conn.topic, conn.msgtype, ts, bytes(data))
 

@@ -7,8 +7,10 @@ previous frame's stamp, so regression runs are deterministic whatever the CPU sp
 """
 from __future__ import annotations
 
+import json
 import time
 from collections import defaultdict
+from pathlib import Path
 
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
@@ -34,7 +36,9 @@ class BagPlayer(Node):
         self.declare_parameter('ack_topic', topics.PLAYER_ACK)
         self.declare_parameter('ack_timeout', 120.0)   # seconds before a missing ack is logged and skipped
         self.declare_parameter('decompress', True)
-        self.declare_parameter('wait_for_subscribers', 0)  # publish only once this many nodes listen
+        self.declare_parameter('wait_for', [''])          # 'topic=N': start once topic has N readers
+        self.declare_parameter('progress_every', 0)        # log progress every N frames (0: never)
+        self.declare_parameter('summary_path', '')         # JSON summary written at the end
         self.declare_parameter('topics', [''])
         self.declare_parameter('qos', 'reliable')
         p = lambda n: self.get_parameter(n).value  # noqa: E731
@@ -56,7 +60,8 @@ class BagPlayer(Node):
         self.acked: set[int] = set()
         if self.lockstep:
             self.create_subscription(Header, p('ack_topic'), self._on_ack, topics.bag_qos())
-        self.wait_for = int(p('wait_for_subscribers'))
+        self.wait_for = [(t.rsplit('=', 1)[0], int(t.rsplit('=', 1)[1])) for t in p('wait_for') if t]
+        self.progress_every, self.summary_path = int(p('progress_every')), p('summary_path')
         self.index = 0
         self.published_frames = 0
         self.done = False
@@ -85,12 +90,13 @@ class BagPlayer(Node):
         self.acked.add(stamp_to_ns(msg.stamp))
 
     def _subscribers_ready(self) -> bool:
-        return all(pub.get_subscription_count() >= self.wait_for for pub in self.publishers_.values())
+        return all(self.count_subscribers(t) >= n for t, n in self.wait_for)
 
     def run(self, spin_once) -> None:
         """Publish every frame; ``spin_once`` services callbacks (acks) while waiting."""
         while self.wait_for and not self._subscribers_ready():
             spin_once(0.1)
+        self.wall_start = time.monotonic()
         wall0, bag0 = time.monotonic(), self.frames[0][0] if self.frames else 0
         prev_stamp = None
         for stamp, msgs in self.frames:
@@ -110,12 +116,20 @@ class BagPlayer(Node):
                 self.publishers_[out_topic].publish(data)
             self.published_frames += 1
             prev_stamp = stamp
+            if self.progress_every and self.published_frames % self.progress_every == 0:
+                self.get_logger().info(f'frame {self.published_frames}/{len(self.frames)}')
             spin_once(0.0)
         if self.lockstep and prev_stamp is not None:
             deadline = time.monotonic() + self.ack_timeout
             while prev_stamp not in self.acked and time.monotonic() < deadline:
                 spin_once(0.01)
         self.get_logger().info(f'finished: {self.published_frames} frames published')
+        if self.summary_path:
+            summary = {'frames_published': self.published_frames, 'frames_in_bag_range': len(self.frames),
+                       'wall_s': time.monotonic() - self.wall_start,
+                       'first_stamp_ns': self.frames[0][0] if self.frames else None,
+                       'last_stamp_ns': self.frames[-1][0] if self.frames else None}
+            Path(self.summary_path).write_text(json.dumps(summary, indent=2) + '\n')
         self.done = True
 
 

@@ -1,0 +1,26 @@
+# Loopy preset "cpu": budgets reduced for 2 CPU cores (see docs/deviations.md).
+/**:
+  ros__parameters:
+    lambda_t: 0.5
+    lambda_m: 0.1
+    loop_lambda: 5.0
+    mesh_voxel_m: 0.02
+    mesh_every: 5
+    preset: cpu
+    map_every: 5
+    keyframe_every: 5
+    mapping_window: 6
+    tracking_iters: 20
+    mapping_iters: 30
+    tracking_pixels: 800
+    tracking_pixel_sampling: gradient
+    tracking_gradient_pool: 20000
+    mapping_pixels: 2000
+    submap_translation_m: 0.3
+    submap_rotation_deg: 20.0
+    bow_top_k: 4
+    min_submap_gap: 2
+    prefilter: false
+    sigma_min: 0.15
+    f_min: 0.1
+    l_min: 0.25

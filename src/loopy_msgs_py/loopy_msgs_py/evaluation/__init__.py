@@ -1,0 +1,1 @@
+"""Evaluation: trajectory (ATE, RPE), reconstruction (accuracy, completion, F1, depth L1), images (PSNR, SSIM)."""

@@ -1,0 +1,94 @@
+"""Reconstruction metrics against a ground-truth mesh (Open3D): accuracy, completion, precision, recall, F1
+at a threshold after ICP alignment, and depth L1 over random virtual views."""
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+
+from ..camera_model import Intrinsics
+
+
+def sample_surface(mesh: o3d.geometry.TriangleMesh, n: int, seed: int = 0) -> o3d.geometry.PointCloud:
+    o3d.utility.random.seed(seed)
+    return mesh.sample_points_uniformly(number_of_points=n)
+
+
+def _as_cloud(geom, n: int, seed: int) -> o3d.geometry.PointCloud:
+    if isinstance(geom, o3d.geometry.TriangleMesh):
+        if len(geom.triangles) == 0:
+            raise ValueError('mesh has no triangles')
+        return sample_surface(geom, n, seed)
+    return geom
+
+
+def mesh_metrics(est, gt, threshold: float = 0.01, n_points: int = 200_000, icp: bool = True,
+                 icp_max_dist: float = 0.05) -> dict:
+    """Accuracy (est -> gt mean distance), completion (gt -> est), precision/recall/F1 at ``threshold``."""
+    est_pc, gt_pc = _as_cloud(est, n_points, seed=1), _as_cloud(gt, n_points, seed=2)
+    T = np.eye(4)
+    if icp:
+        reg = o3d.pipelines.registration.registration_icp(
+            est_pc, gt_pc, icp_max_dist, np.eye(4),
+            o3d.pipelines.registration.TransformationEstimationPointToPoint(),
+            o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=50))
+        T = reg.transformation
+        est_pc = o3d.geometry.PointCloud(est_pc).transform(T)
+    d_est = np.asarray(est_pc.compute_point_cloud_distance(gt_pc))
+    d_gt = np.asarray(gt_pc.compute_point_cloud_distance(est_pc))
+    precision = float((d_est < threshold).mean())
+    recall = float((d_gt < threshold).mean())
+    f1 = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
+    tag = f'{round(threshold * 100)}cm'
+    return {'accuracy_m': float(d_est.mean()), 'completion_m': float(d_gt.mean()),
+            f'precision_{tag}': precision, f'recall_{tag}': recall, f'f1_{tag}': f1,
+            'icp_alignment': np.asarray(T).tolist()}
+
+
+def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    from ..synthetic.trajectory import look_rotation
+    fwd = target - eye
+    up = np.array([0.0, 0.0, 1.0]) if abs(fwd[2]) < 0.95 * np.linalg.norm(fwd) else np.array([0.0, 1.0, 0.0])
+    T = np.eye(4)
+    T[:3, :3] = look_rotation(fwd, up)
+    T[:3, 3] = eye
+    return T
+
+
+def render_depth(scene: o3d.t.geometry.RaycastingScene, T_wc: np.ndarray, intr: Intrinsics) -> np.ndarray:
+    from ..synthetic.renderer import pixel_rays
+    d = pixel_rays(intr).reshape(-1, 3) @ T_wc[:3, :3].T
+    o = np.broadcast_to(T_wc[:3, 3], d.shape)
+    t = scene.cast_rays(o3d.core.Tensor(np.hstack([o, d]).astype(np.float32)))['t_hit'].numpy()
+    return np.where(np.isfinite(t), t, 0.0).reshape(intr.height, intr.width)
+
+
+def depth_l1(est_mesh: o3d.geometry.TriangleMesh, gt_mesh: o3d.geometry.TriangleMesh, n_views: int = 100,
+             seed: int = 0, intr: Intrinsics = Intrinsics(160, 120, 80.0, 80.0, 79.5, 59.5)) -> float:
+    """Mean |D_gt - D_est| over pixels where the GT mesh is hit, from random views inside the GT bounds.
+
+    As in NICE-SLAM's evaluation, views sit at random points in the GT mesh's bounding box looking at
+    random surface points; a pixel the estimated mesh misses counts with depth 0.
+    """
+    rng = np.random.default_rng(seed)
+    scenes = []
+    for m in (gt_mesh, est_mesh):
+        s = o3d.t.geometry.RaycastingScene()
+        s.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))
+        scenes.append(s)
+    lo, hi = gt_mesh.get_min_bound(), gt_mesh.get_max_bound()
+    margin = 0.15 * (hi - lo)
+    targets = np.asarray(sample_surface(gt_mesh, 10_000, seed).points)
+    errs = []
+    while len(errs) < n_views:
+        eye = rng.uniform(lo + margin, hi - margin)
+        tgt = targets[rng.integers(len(targets))]
+        if np.linalg.norm(tgt - eye) < 0.3:
+            continue
+        T = _look_at(eye, tgt)
+        d_gt = render_depth(scenes[0], T, intr)
+        valid = d_gt > 0
+        if valid.mean() < 0.5:
+            continue
+        d_est = render_depth(scenes[1], T, intr)
+        errs.append(np.abs(d_gt[valid] - d_est[valid]).mean())
+    return float(np.mean(errs))

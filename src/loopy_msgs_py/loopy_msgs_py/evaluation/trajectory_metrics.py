@@ -1,0 +1,90 @@
+"""ATE RMSE after rigid Horn/Umeyama alignment (no scale) and RPE, for TUM-format trajectories.
+
+The closed-form alignment is written out (a few lines of SVD); evo computes the same and serves as the
+cross-check in the tests.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..time_sync import match_sorted
+
+
+def read_tum_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps (N,), poses (N, 4, 4)) from 'stamp tx ty tz qx qy qz qw' lines."""
+    rows = [line.split() for line in Path(path).read_text().splitlines()
+            if line.strip() and not line.lstrip().startswith('#')]
+    data = np.array(rows, dtype=np.float64).reshape(-1, 8)
+    poses = np.tile(np.eye(4), (len(data), 1, 1))
+    poses[:, :3, :3] = Rotation.from_quat(data[:, 4:8]).as_matrix() if len(data) else poses[:, :3, :3]
+    poses[:, :3, 3] = data[:, 1:4]
+    return data[:, 0], poses
+
+
+def write_tum_trajectory(path: str | Path, stamps, poses) -> None:
+    lines = []
+    for s, T in zip(stamps, poses):
+        q = Rotation.from_matrix(np.asarray(T)[:3, :3]).as_quat()
+        lines.append(f'{s:.6f} ' + ' '.join(f'{v:.9f}' for v in (*np.asarray(T)[:3, 3], *q)))
+    Path(path).write_text('# timestamp tx ty tz qx qy qz qw\n' + '\n'.join(lines) + ('\n' if lines else ''))
+
+
+def umeyama_rigid(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """4x4 rigid transform T minimising sum |dst - T src|^2 (Umeyama 1991 without scale; Horn's solution)."""
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    cov = (dst - mu_d).T @ (src - mu_s) / len(src)
+    U, _, Vt = np.linalg.svd(cov)
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1
+    T = np.eye(4)
+    T[:3, :3] = U @ S @ Vt
+    T[:3, 3] = mu_d - T[:3, :3] @ mu_s
+    return T
+
+
+@dataclass
+class TrajectoryReport:
+    ate_rmse_m: float
+    ate_mean_m: float
+    ate_max_m: float
+    rpe_trans_rmse_m: float
+    rpe_rot_rmse_deg: float
+    matched: int
+    alignment: np.ndarray
+    errors: np.ndarray            # per matched pose, after alignment
+    est_aligned: np.ndarray       # (M, 3)
+    gt_positions: np.ndarray      # (M, 3)
+
+    def to_dict(self) -> dict:
+        return {'ate_rmse_m': self.ate_rmse_m, 'ate_mean_m': self.ate_mean_m, 'ate_max_m': self.ate_max_m,
+                'rpe_trans_rmse_m': self.rpe_trans_rmse_m, 'rpe_rot_rmse_deg': self.rpe_rot_rmse_deg,
+                'poses_matched': self.matched}
+
+
+def evaluate_trajectory(est_stamps, est_poses, gt_stamps, gt_poses, max_dt: float = 0.02,
+                        rpe_delta: int = 1) -> TrajectoryReport:
+    pairs = match_sorted(est_stamps, gt_stamps, max_dt)
+    if len(pairs) < 3:
+        raise ValueError(f'only {len(pairs)} poses match in time (max_dt {max_dt} s); cannot align')
+    ie, ig = np.array(pairs).T
+    E, G = np.asarray(est_poses)[ie], np.asarray(gt_poses)[ig]
+    T = umeyama_rigid(E[:, :3, 3], G[:, :3, 3])
+    aligned = E[:, :3, 3] @ T[:3, :3].T + T[:3, 3]
+    err = np.linalg.norm(aligned - G[:, :3, 3], axis=1)
+    # RPE between poses rpe_delta apart (alignment-free).
+    d = rpe_delta
+    rel_t, rel_r = [], []
+    for k in range(len(E) - d):
+        de = np.linalg.inv(E[k]) @ E[k + d]
+        dg = np.linalg.inv(G[k]) @ G[k + d]
+        delta = np.linalg.inv(dg) @ de
+        rel_t.append(np.linalg.norm(delta[:3, 3]))
+        rel_r.append(np.degrees(np.linalg.norm(Rotation.from_matrix(delta[:3, :3]).as_rotvec())))
+    rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if len(v) else float('nan')  # noqa: E731
+    return TrajectoryReport(rms(err), float(err.mean()), float(err.max()), rms(rel_t), rms(rel_r),
+                            len(pairs), T, err, aligned, G[:, :3, 3])

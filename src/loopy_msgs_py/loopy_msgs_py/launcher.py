@@ -1,0 +1,196 @@
+"""loopy-slam: runs the whole graph on a bag as separate processes (our stand-in for ros2 launch).
+
+``loopy-slam run --bag BAG --preset cpu --out DIR`` starts the recorder, the tracker, mapper and loop
+closer nodes that are installed, and the bag player (lockstep by default when a tracker acknowledges
+frames), all on one ROS_DOMAIN_ID; on completion or Ctrl-C it stops them in order (nodes save first, the
+recorder last) and writes DIR/output.mcap, DIR/trajectory.txt, DIR/map.ply and DIR/metrics.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from . import topics
+from .process_env import ros_environment
+
+GRAPH_NODES = [  # (package, executable, role)
+    ('loopy_tracker', 'tracker_node', 'tracker'),
+    ('loopy_mapper', 'mapper_node', 'mapper'),
+    ('loopy_loop_closer', 'loop_closer_node', 'loop closer'),
+]
+CAMERA_TOPICS = [topics.COLOR_IMAGE, topics.DEPTH_IMAGE, topics.COLOR_INFO, topics.CLOCK]
+
+
+def preset_path(name: str) -> Path:
+    p = Path(name)
+    if p.suffix in ('.yaml', '.yml') and p.exists():
+        return p
+    p = Path(str(resources.files('loopy_msgs_py') / 'config' / 'presets' / f'{name}.yaml'))
+    if not p.exists():
+        raise SystemExit(f"unknown preset '{name}' (no {p})")
+    return p
+
+
+def find_executable(name: str) -> str | None:
+    """The console script next to this interpreter (the venv), else on PATH."""
+    local = Path(sys.executable).parent / name
+    return str(local) if local.exists() else shutil.which(name)
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    log: Path
+
+
+class ProcessGroup:
+    def __init__(self, env: dict, log_dir: Path):
+        self.env, self.log_dir, self.children = env, log_dir, []
+
+    def start(self, name: str, cmd: list[str]) -> Child:
+        log = self.log_dir / f'{name}.log'
+        fh = open(log, 'w')
+        proc = subprocess.Popen(cmd, env=self.env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+        child = Child(name, proc, log)
+        self.children.append(child)
+        return child
+
+    def stop(self, child: Child, timeout: float) -> int:
+        if child.proc.poll() is None:
+            child.proc.send_signal(signal.SIGINT)
+            try:
+                child.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                print(f'loopy-slam: {child.name} did not stop within {timeout:.0f} s; killing it', file=sys.stderr)
+                child.proc.kill()
+                child.proc.wait()
+        return child.proc.returncode
+
+
+def _tail(path: Path, n: int = 5) -> str:
+    lines = path.read_text(errors='replace').splitlines() if path.exists() else []
+    return '\n'.join('    ' + line for line in lines[-n:])
+
+
+def run(a) -> int:
+    out = Path(a.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    bag = Path(a.bag).resolve()
+    if not bag.exists():
+        raise SystemExit(f'bag {bag} does not exist')
+    for stale in ('output.mcap', 'trajectory.txt', 'map.ply', 'metrics.json'):
+        (out / stale).unlink(missing_ok=True)
+    log_dir = out / 'logs'
+    log_dir.mkdir(exist_ok=True)
+    domain = a.domain_id if a.domain_id is not None else int(os.environ.get('ROS_DOMAIN_ID', os.getpid() % 100 + 1))
+    env = ros_environment(domain, log_dir / 'ros')
+    preset = preset_path(a.preset)
+    ros_args = ['--ros-args', '--params-file', str(preset), '-p', 'use_sim_time:=true']
+
+    wanted = [n for n in GRAPH_NODES if not (a.no_loop_closure and n[1] == 'loop_closer_node')]
+    present = [(pkg, exe, role, find_executable(exe)) for pkg, exe, role in wanted]
+    missing = [(pkg, exe, role) for pkg, exe, role, path in present if path is None]
+    present = [p for p in present if p[3] is not None]
+    print(f'loopy-slam: bag {bag}, preset {preset.stem}, ROS_DOMAIN_ID {domain}, output {out}')
+    if missing:
+        print('loopy-slam: NOT INSTALLED YET, so not run: ' +
+              ', '.join(f'{exe} ({pkg}, the {role})' for pkg, exe, role in missing))
+    has_tracker = any(exe == 'tracker_node' for _, exe, _, _ in present)
+    lockstep = has_tracker and a.rate is None
+
+    group = ProcessGroup(env, log_dir)
+    t0 = time.monotonic()
+    rc = 0
+    try:
+        recorder = group.start('recorder', [find_executable('bag_recorder_node'), '--ros-args',
+                                            '-p', f'output:={out / "output.mcap"}',
+                                            '-p', f'exclude:={json.dumps(CAMERA_TOPICS)}'])
+        nodes = []
+        for pkg, exe, role, path in present:
+            extra = ['-p', f'output_dir:={out}']
+            nodes.append(group.start(exe, [path, *ros_args, *extra]))
+        waits = [f'{topics.GROUND_TRUTH_POSE}=1']
+        if has_tracker:
+            waits += [f'{topics.COLOR_IMAGE}=1', f'{topics.POSE}=1']
+        player = group.start('player', [find_executable('bag_player_node'), '--ros-args',
+                                        '-p', f'bag:={bag}', '-p', f'rate:={a.rate or 0.0}',
+                                        '-p', f'lockstep:={str(lockstep).lower()}',
+                                        '-p', f'wait_for:={json.dumps(waits)}',
+                                        '-p', 'progress_every:=30',
+                                        '-p', f'summary_path:={out / "player_summary.json"}'])
+        print(f'loopy-slam: started {", ".join(c.name for c in group.children)} as separate processes '
+              f'({"lockstep" if lockstep else f"rate {a.rate or 0.0:g} (0 = max)"})')
+        shown = 0
+        while player.proc.poll() is None:
+            time.sleep(0.5)
+            lines = player.log.read_text(errors='replace').splitlines()
+            for line in lines[shown:]:
+                if 'frame ' in line or 'finished' in line:
+                    print('  ' + line.split('] ', 2)[-1])
+            shown = len(lines)
+            for c in nodes:
+                if c.proc.poll() is not None:
+                    raise RuntimeError(f'{c.name} exited with code {c.proc.returncode}:\n{_tail(c.log)}')
+        if player.proc.returncode != 0:
+            raise RuntimeError(f'player exited with code {player.proc.returncode}:\n{_tail(player.log)}')
+    except KeyboardInterrupt:
+        print('loopy-slam: interrupted; stopping the graph', file=sys.stderr)
+        rc = 130
+    except RuntimeError as exc:
+        print(f'loopy-slam: {exc}', file=sys.stderr)
+        rc = 1
+    finally:
+        for c in group.children:
+            if c.name not in ('recorder',):
+                group.stop(c, a.stop_timeout)
+        for c in group.children:
+            if c.name == 'recorder':
+                group.stop(c, a.stop_timeout)
+    wall = time.monotonic() - t0
+    metrics = collect_metrics(out, bag, wall, [exe for _, exe, _, _ in present], [exe for _, exe, _ in missing])
+    (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
+    print(json.dumps(metrics, indent=2))
+    return rc
+
+
+def collect_metrics(out: Path, bag: Path, wall_s: float, ran: list[str], missing: list[str]) -> dict:
+    """metrics.json from what the run left: the player summary, output.mcap and the saved files."""
+    from .outputs import extract_outputs
+    summary_file = out / 'player_summary.json'
+    summary = json.loads(summary_file.read_text()) if summary_file.exists() else {}
+    m = {'frames_in': summary.get('frames_published', 0), 'wall_s': round(wall_s, 3),
+         'nodes_run': ran, 'nodes_missing': missing}
+    m.update(extract_outputs(out, bag))
+    m['fps'] = round(m['frames_tracked'] / wall_s, 3) if wall_s > 0 else 0.0
+    return m
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='loopy-slam', description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest='cmd', required=True)
+    r = sub.add_parser('run', help='run the graph on a bag')
+    r.add_argument('--bag', required=True, help='input bag (folder or .mcap)')
+    r.add_argument('--preset', default='cpu', help='replica, tum, scannet, cpu, or a YAML params file')
+    r.add_argument('--out', required=True, help='output folder')
+    r.add_argument('--rate', type=float, default=None,
+                   help='replay in real time scaled by R, like a live camera (default: lockstep)')
+    r.add_argument('--no-loop-closure', action='store_true', help='do not start the loop closer')
+    r.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or by pid)')
+    r.add_argument('--stop-timeout', type=float, default=120.0, help='seconds a node may take to save on exit')
+    a = ap.parse_args(argv)
+    return run(a)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,56 @@
+"""What a run leaves behind, derived from its recorded output bag: trajectory, map and metrics."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import topics
+
+
+def extract_outputs(out: Path, bag: Path) -> dict:
+    """Writes trajectory.txt (unless a node saved it) and map.ply from output.mcap; returns metrics."""
+    from .bags.bag_io import bag_topics, iter_bag
+    from .conversions.pointcloud import cloud_to_xyz_rgb
+    from .conversions.pose import path_to_matrices, pose_stamped_to_matrix, stamp_to_sec
+    from .evaluation.trajectory_metrics import evaluate_trajectory, read_tum_trajectory, write_tum_trajectory
+
+    m: dict = {'frames_tracked': 0}
+    rec = out / 'output.mcap'
+    if not rec.exists():
+        return m
+    counts = {t: n for t, (_, n) in bag_topics(rec).items()}
+    m['frames_tracked'] = counts.get(topics.POSE, 0)
+    m['topics_recorded'] = counts
+    traj = out / 'trajectory.txt'
+    if not traj.exists():
+        last_path = None
+        poses = []
+        for msg in iter_bag(rec, {topics.POSE, topics.PATH}):
+            if msg.topic == topics.PATH:
+                last_path = msg
+            else:
+                d = msg.decode()
+                poses.append((stamp_to_sec(d.header.stamp), pose_stamped_to_matrix(d)))
+        if last_path is not None:   # the final path carries the loop-closure-corrected poses
+            stamps, mats = path_to_matrices(last_path.decode())
+            write_tum_trajectory(traj, stamps, mats)
+        elif poses:
+            write_tum_trajectory(traj, [s for s, _ in poses], [T for _, T in poses])
+    maps = [msg for msg in iter_bag(rec, {topics.MAP_CLOUD})]
+    if maps and not (out / 'map.ply').exists():
+        import open3d as o3d
+        xyz, rgb = cloud_to_xyz_rgb(maps[-1].decode())
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.astype(np.float64)))
+        if rgb is not None:
+            pc.colors = o3d.utility.Vector3dVector(rgb.astype(np.float64) / 255.0)
+        o3d.io.write_point_cloud(str(out / 'map.ply'), pc)
+    submap_ids = {msg.decode().header.frame_id for msg in iter_bag(rec, {topics.SUBMAP_CLOUDS})}
+    m['submaps'] = len(submap_ids)
+    if traj.exists():
+        from .bags.bag_io import read_ground_truth
+        gt_s, gt_p = read_ground_truth(bag)
+        est_s, est_p = read_tum_trajectory(traj)
+        if len(gt_s) >= 3 and len(est_s) >= 3:
+            m['ate_rmse_m'] = evaluate_trajectory(est_s, est_p, gt_s, gt_p).ate_rmse_m
+    return m
