@@ -21,6 +21,17 @@ def _as_cloud(geom, n: int, seed: int) -> o3d.geometry.PointCloud:
     return geom
 
 
+def _distances(pts: o3d.geometry.PointCloud, target, T_pts_to_target: np.ndarray) -> np.ndarray:
+    """Distance of each point (moved by T) to ``target``: a mesh's surface, or a cloud's points."""
+    if isinstance(target, o3d.geometry.TriangleMesh):
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(target))
+        p = np.asarray(pts.points) @ T_pts_to_target[:3, :3].T + T_pts_to_target[:3, 3]
+        return scene.compute_distance(o3d.core.Tensor(p.astype(np.float32))).numpy()
+    return np.asarray(o3d.geometry.PointCloud(pts).transform(T_pts_to_target).compute_point_cloud_distance(
+        target))
+
+
 def mesh_metrics(est, gt, threshold: float = 0.01, n_points: int = 200_000, icp: bool = True,
                  icp_max_dist: float = 0.05) -> dict:
     """Accuracy (est -> gt mean distance), completion (gt -> est), precision/recall/F1 at ``threshold``."""
@@ -33,8 +44,10 @@ def mesh_metrics(est, gt, threshold: float = 0.01, n_points: int = 200_000, icp:
             o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=50))
         T = reg.transformation
         est_pc = o3d.geometry.PointCloud(est_pc).transform(T)
-    d_est = np.asarray(est_pc.compute_point_cloud_distance(gt_pc))
-    d_gt = np.asarray(gt_pc.compute_point_cloud_distance(est_pc))
+    # Distances to the other side's surface where it is a mesh (exact, independent of sampling density),
+    # to its points otherwise.
+    d_est = _distances(est_pc, gt, np.eye(4))
+    d_gt = _distances(gt_pc, est, np.linalg.inv(T))
     precision = float((d_est < threshold).mean())
     recall = float((d_gt < threshold).mean())
     f1 = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0

@@ -59,7 +59,7 @@ def _random_color(rng) -> np.ndarray:
 
 
 def build_room(seed: int = 0, size=(6.0, 5.0, 2.8), n_boxes: int = 6, n_cylinders: int = 3,
-               n_decals: int = 40) -> Room:
+               n_decals: int = 140) -> Room:
     """Deterministic room from ``seed``. Furniture stands along the walls so a central loop stays free."""
     rng = np.random.default_rng(seed)
     sx, sy, sz = size

@@ -1,0 +1,50 @@
+"""Shared fixtures: a unique ROS_DOMAIN_ID per test process, small generated sequences."""
+from __future__ import annotations
+
+import itertools
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+BUNDLED_BAG = REPO / 'bags' / 'synthetic_room_loop'
+VENV_BIN = Path(sys.executable).parent
+_domains = itertools.count()
+
+
+def next_domain_id() -> int:
+    """Distinct per test (counter) and per pytest process (pid), inside Fast DDS's usable 1..101."""
+    return 1 + (os.getpid() * 13 + next(_domains) * 7) % 100
+
+
+@pytest.fixture
+def ros_env(tmp_path):
+    from loopy_msgs_py.process_env import ros_environment
+    return ros_environment(next_domain_id(), tmp_path / 'roslog')
+
+
+@pytest.fixture(scope='session')
+def small_sequence(tmp_path_factory):
+    """A 24-frame 160x120 synthetic TUM folder (noisy depth), shared by the session."""
+    from loopy_msgs_py.synthetic.generate import SequenceSpec, generate_sequence
+    out = tmp_path_factory.mktemp('seq') / 'room'
+    return generate_sequence(out, SequenceSpec(frames=24, width=160, height=120, seed=3))
+
+
+@pytest.fixture(scope='session')
+def small_bag(small_sequence, tmp_path_factory):
+    from loopy_msgs_py.bags.bag_io import write_dataset_bag
+    from loopy_msgs_py.datasets import open_dataset
+    out = tmp_path_factory.mktemp('bag') / 'small_bag'
+    write_dataset_bag(open_dataset(small_sequence), out)
+    return out
+
+
+def run_exe(name: str, *args, env=None, timeout=120, check=True) -> subprocess.CompletedProcess:
+    r = subprocess.run([str(VENV_BIN / name), *args], env=env, capture_output=True, text=True, timeout=timeout)
+    if check and r.returncode != 0:
+        raise AssertionError(f'{name} failed ({r.returncode}):\n{r.stdout}\n{r.stderr}')
+    return r
