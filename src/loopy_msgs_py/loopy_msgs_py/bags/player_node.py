@@ -90,7 +90,12 @@ class BagPlayer(Node):
         self.acked.add(stamp_to_ns(msg.stamp))
 
     def _subscribers_ready(self) -> bool:
-        return all(self.count_subscribers(t) >= n for t, n in self.wait_for)
+        """Our own publishers count matched readers (writer-side match: nothing sent after it is lost);
+        other topics go by the graph."""
+        def count(topic: str) -> int:
+            pub = self.publishers_.get(topic) or (self.clock_pub if topic == topics.CLOCK else None)
+            return pub.get_subscription_count() if pub is not None else self.count_subscribers(topic)
+        return all(count(t) >= n for t, n in self.wait_for)
 
     def run(self, spin_once) -> None:
         """Publish every frame; ``spin_once`` services callbacks (acks) while waiting."""

@@ -1,0 +1,181 @@
+"""Bag player and recorder as real processes over real DDS (Fast DDS with the Loopy profile)."""
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from conftest import VENV_BIN, next_domain_id
+from loopy_msgs_py import topics
+from loopy_msgs_py.bags.bag_io import bag_topics, iter_bag, read_bag_frames, write_dataset_bag
+from loopy_msgs_py.conversions.image import image_to_depth, image_to_rgb
+from loopy_msgs_py.datasets import open_dataset
+
+
+def start(name, *ros_args, env):
+    return subprocess.Popen([str(VENV_BIN / name), '--ros-args', *ros_args], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def stop(proc, timeout=30):
+    proc.send_signal(2)
+    out, _ = proc.communicate(timeout=timeout)
+    return out
+
+
+def wait_for_subscription(proc_env_node, topic, timeout=20):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc_env_node.count_subscribers(topic) > 0:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.fixture
+def rclpy_node(ros_env, monkeypatch):
+    """A node in the test process itself (a separate process from the nodes under test)."""
+    for k in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE', 'ROS_DOMAIN_ID', 'ROS_LOG_DIR',
+              'RMW_IMPLEMENTATION', 'ROS_AUTOMATIC_DISCOVERY_RANGE'):
+        monkeypatch.setenv(k, ros_env[k])
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(ros_env['ROS_DOMAIN_ID']))
+    node = rclpy.create_node('test_probe', context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    stop_flag = threading.Event()
+    th = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.05) for _ in iter(stop_flag.is_set, True)])
+    th.start()
+    yield node
+    stop_flag.set()
+    th.join()
+    node.destroy_node()
+    rclpy.shutdown(context=ctx)
+
+
+def test_player_to_recorder_decodes_compressed(tmp_path, ros_env, small_sequence):
+    bag = write_dataset_bag(open_dataset(small_sequence), tmp_path / 'in', compressed_images=True,
+                            color_format='png')
+    rec = start('bag_recorder_node', '-p', f'output:={tmp_path / "rec.mcap"}', env=ros_env)
+    player = start('bag_player_node', '-p', f'bag:={bag}', '-p', 'rate:=0.0',
+                   '-p', 'wait_for:=[' + ', '.join(f'"{t}=1"' for t in (
+                       topics.COLOR_IMAGE, topics.DEPTH_IMAGE, topics.COLOR_INFO, topics.GROUND_TRUTH_POSE,
+                       topics.CLOCK)) + ']', env=ros_env)
+    out = player.communicate(timeout=60)[0]
+    assert player.returncode == 0, out
+    time.sleep(0.5)
+    rec_out = stop(rec)
+    assert rec.returncode == 0, rec_out
+    t = bag_topics(tmp_path / 'rec.mcap')
+    for topic in (topics.COLOR_IMAGE, topics.DEPTH_IMAGE, topics.COLOR_INFO, topics.GROUND_TRUTH_POSE, topics.CLOCK):
+        assert t[topic][1] == 24, (topic, t)
+    assert t[topics.COLOR_IMAGE][0] == 'sensor_msgs/msg/Image'           # decoded from .../compressed
+    frames, _ = read_bag_frames(bag)
+    msgs = [m.decode() for m in iter_bag(tmp_path / 'rec.mcap', {topics.COLOR_IMAGE, topics.DEPTH_IMAGE})]
+    colors = [m for m in msgs if m.encoding == 'rgb8']
+    depths = [m for m in msgs if m.encoding == '16UC1']
+    np.testing.assert_array_equal(image_to_rgb(colors[5]), frames[5].rgb)
+    np.testing.assert_allclose(image_to_depth(depths[5]), frames[5].depth, atol=1e-6)
+
+
+def test_offset_duration_and_rate(tmp_path, ros_env, small_bag):
+    rec = start('bag_recorder_node', '-p', f'output:={tmp_path / "rec.mcap"}',
+                '-p', f'topics:=["{topics.GROUND_TRUTH_POSE}"]', env=ros_env)
+    player = start('bag_player_node', '-p', f'bag:={small_bag}', '-p', 'rate:=2.0', '-p', 'start_offset:=0.09',
+                   '-p', 'duration:=0.5', '-p', f'wait_for:=["{topics.GROUND_TRUTH_POSE}=1"]', env=ros_env)
+    out = player.communicate(timeout=60)[0]
+    assert player.returncode == 0, out
+    time.sleep(0.3)
+    stop(rec)
+    recv = [m.stamp_ns for m in iter_bag(tmp_path / 'rec.mcap')]
+    stamps = [m.decode().header.stamp for m in iter_bag(tmp_path / 'rec.mcap')]
+    assert len(recv) == 15                       # frames 3..17 of a 30 fps bag: [0.09 s, 0.59 s]
+    assert stamps[0].nanosec // 10**6 in (99, 100)
+    # replayed at twice real time: 14 frame gaps of 1/30 s take about 0.23 s, never much less
+    assert (recv[-1] - recv[0]) * 1e-9 > 0.2
+
+
+def test_lockstep_waits_for_each_ack_and_sim_time(tmp_path, ros_env, small_bag, rclpy_node):
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import Image
+    from std_msgs.msg import Header
+    node = rclpy_node
+    events, clocks = [], []
+    ack_pub = node.create_publisher(Header, topics.PLAYER_ACK, topics.bag_qos())
+    lock = threading.Lock()
+    pending = []
+
+    def on_image(msg):
+        with lock:
+            events.append(('image', msg.header.stamp.sec, msg.header.stamp.nanosec))
+            pending.append(msg.header.stamp)
+
+    node.create_subscription(Image, topics.COLOR_IMAGE, on_image, topics.bag_qos())
+    node.create_subscription(Clock, topics.CLOCK, lambda m: clocks.append(m.clock), 10)
+    player = start('bag_player_node', '-p', f'bag:={small_bag}', '-p', 'lockstep:=true',
+                   '-p', f'wait_for:=["{topics.COLOR_IMAGE}=1"]', '-p', 'ack_timeout:=30.0', env=ros_env)
+    acked = 0
+    deadline = time.monotonic() + 90
+    while acked < 24 and time.monotonic() < deadline:
+        time.sleep(0.02)
+        with lock:
+            if not pending:
+                continue
+            stamp = pending.pop(0)
+            assert not pending, 'the player sent a frame before the previous one was acknowledged'
+        time.sleep(0.05)                       # a slow consumer
+        ack_pub.publish(Header(stamp=stamp, frame_id='test'))
+        acked += 1
+    out = player.communicate(timeout=60)[0]
+    assert player.returncode == 0, out
+    assert acked == 24 and 'no ack' not in out
+    assert len(clocks) == 24 and clocks[0].sec == 1_700_000_000
+
+
+def test_large_best_effort_messages_arrive_between_processes(tmp_path, ros_env, rclpy_node):
+    """A 3.2 MB PointCloud2 stream, best effort, publisher in another process: the SHM profile delivers it."""
+    from sensor_msgs.msg import PointCloud2
+    got = []
+    rclpy_node.create_subscription(PointCloud2, '/big', lambda m: got.append(len(m.data)), topics.sensor_qos(10))
+    script = f'''
+import sys, time, numpy as np
+sys.argv = ['big']
+from loopy_msgs_py.process_env import apply_ros_environment
+apply_ros_environment()
+import rclpy
+from loopy_msgs_py import topics
+from loopy_msgs_py.conversions.pointcloud import xyz_rgb_to_cloud
+rclpy.init()
+n = rclpy.create_node('big_pub')
+pub = n.create_publisher(__import__('sensor_msgs.msg', fromlist=['PointCloud2']).PointCloud2, '/big', topics.sensor_qos(10))
+msg = xyz_rgb_to_cloud(np.zeros((50_000, 3), np.float32), extra={{'f': np.zeros((50_000, 13), np.float32)}})
+t0 = time.monotonic()
+while pub.get_subscription_count() == 0 and time.monotonic() - t0 < 20:
+    time.sleep(0.05)
+time.sleep(0.5)
+for i in range(30):
+    pub.publish(msg)
+    time.sleep(0.1)
+time.sleep(0.5)
+print(len(msg.data))
+'''
+    r = subprocess.run([sys.executable, '-c', script], env=ros_env, capture_output=True, text=True, timeout=90)
+    assert r.returncode == 0, r.stderr
+    size = int(r.stdout.strip().splitlines()[-1])
+    assert size == 50_000 * 4 * 16
+    time.sleep(0.5)
+    assert len(got) >= 27 and all(g == size for g in got), len(got)
+
+
+def test_player_rejects_bad_parameters(tmp_path, ros_env, small_bag):
+    r = subprocess.run([str(VENV_BIN / 'bag_player_node'), '--ros-args', '-p', f'bag:={small_bag}', '-p', 'rate:=-1.0'],
+                       env=ros_env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and 'rate must be >= 0' in r.stderr
+    r = subprocess.run([str(VENV_BIN / 'bag_player_node'), '--ros-args', '-p', f'bag:={tmp_path / "missing"}'],
+                       env=ros_env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and 'does not exist' in r.stderr
