@@ -26,6 +26,8 @@ def ros_environment(domain_id: int | None = None, log_dir: str | os.PathLike | N
     """
     env = dict(os.environ if base is None else base)
     profile = str(fastdds_profile_path())
+    # A profile the user chose is respected (it must then provide a large enough SHM segment itself).
+    profile = env.get('FASTRTPS_DEFAULT_PROFILES_FILE') or env.get('FASTDDS_DEFAULT_PROFILES_FILE') or profile
     env['FASTRTPS_DEFAULT_PROFILES_FILE'] = profile
     env['FASTDDS_DEFAULT_PROFILES_FILE'] = profile
     env.setdefault('RMW_IMPLEMENTATION', RMW_IMPLEMENTATION)

@@ -62,7 +62,7 @@ class BagPlayer(Node):
             self.create_subscription(Header, p('ack_topic'), self._on_ack, topics.bag_qos())
         self.wait_for = [(t.rsplit('=', 1)[0], int(t.rsplit('=', 1)[1])) for t in p('wait_for') if t]
         self.progress_every, self.summary_path = int(p('progress_every')), p('summary_path')
-        self.index = 0
+        self.wall_start = None
         self.published_frames = 0
         self.done = False
         self.get_logger().info(f'{bag}: {len(self.frames)} frames on {len(self.publishers_)} topics, '
@@ -129,13 +129,15 @@ class BagPlayer(Node):
             while prev_stamp not in self.acked and time.monotonic() < deadline:
                 spin_once(0.01)
         self.get_logger().info(f'finished: {self.published_frames} frames published')
+        self.done = True
+
+    def finish(self) -> None:
+        """Also on Ctrl-C: the summary says how far the replay got."""
         if self.summary_path:
             summary = {'frames_published': self.published_frames, 'frames_in_bag_range': len(self.frames),
-                       'wall_s': time.monotonic() - self.wall_start,
-                       'first_stamp_ns': self.frames[0][0] if self.frames else None,
-                       'last_stamp_ns': self.frames[-1][0] if self.frames else None}
+                       'completed': self.done,
+                       'wall_s': time.monotonic() - self.wall_start if self.wall_start else 0.0}
             Path(self.summary_path).write_text(json.dumps(summary, indent=2) + '\n')
-        self.done = True
 
 
 def main(args=None) -> int:

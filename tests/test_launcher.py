@@ -1,0 +1,56 @@
+"""README command (1) end to end: loopy-slam run starts what exists and writes its outputs."""
+import json
+import signal
+import subprocess
+import time
+
+import pytest
+
+from conftest import VENV_BIN, run_exe
+from loopy_msgs_py import topics
+from loopy_msgs_py.bags.bag_io import bag_topics
+
+
+def test_run_writes_outputs_and_names_missing_nodes(tmp_path, ros_env, small_bag):
+    out = tmp_path / 'out'
+    r = run_exe('loopy-slam', 'run', '--bag', str(small_bag), '--preset', 'cpu', '--out', str(out),
+                '--domain-id', ros_env['ROS_DOMAIN_ID'], env=ros_env, timeout=300)
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['frames_in'] == 24
+    installed = {p.name for p in VENV_BIN.iterdir()}
+    expected_missing = [n for n in ('tracker_node', 'mapper_node', 'loop_closer_node') if n not in installed]
+    assert metrics['nodes_missing'] == expected_missing
+    if expected_missing:
+        assert 'NOT INSTALLED YET' in r.stdout
+    assert {'frames_tracked', 'wall_s', 'fps', 'submaps'} <= set(metrics)
+    rec = bag_topics(out / 'output.mcap')
+    assert rec[topics.GROUND_TRUTH_POSE][1] == 24
+    assert topics.COLOR_IMAGE not in rec                        # camera streams are not re-recorded
+    assert (out / 'logs' / 'player.log').exists() and (out / 'logs' / 'recorder.log').exists()
+
+
+def test_unknown_preset_and_missing_bag(tmp_path, small_bag):
+    r = run_exe('loopy-slam', 'run', '--bag', str(small_bag), '--preset', 'nope', '--out', str(tmp_path),
+                check=False)
+    assert r.returncode != 0 and "unknown preset 'nope'" in r.stderr
+    r = run_exe('loopy-slam', 'run', '--bag', str(tmp_path / 'none'), '--out', str(tmp_path), check=False)
+    assert r.returncode != 0 and 'does not exist' in r.stderr
+
+
+def test_ctrl_c_stops_every_process_and_still_writes_metrics(tmp_path, ros_env, small_bag):
+    out = tmp_path / 'out'
+    proc = subprocess.Popen([str(VENV_BIN / 'loopy-slam'), 'run', '--bag', str(small_bag), '--out', str(out),
+                             '--rate', '0.05', '--domain-id', ros_env['ROS_DOMAIN_ID']],
+                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 60
+    log = out / 'logs' / 'player.log'
+    while time.monotonic() < deadline and not (log.exists() and 'frames on' in log.read_text()):
+        time.sleep(0.2)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    stdout, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stdout
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert 0 < metrics['frames_in'] < 24                     # the player reported how far it got
+    ps = subprocess.run(['pgrep', '-f', str(small_bag)], capture_output=True, text=True)
+    assert ps.stdout.strip() == '', 'a child process outlived the launcher'

@@ -1,0 +1,43 @@
+"""The workspace builds with colcon and its installed executables run from install/<pkg>/lib/<pkg>/."""
+import shutil
+import subprocess
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from conftest import REPO, VENV_BIN
+
+PACKAGES = ['loopy_msgs_py', 'loopy_tracker', 'loopy_mapper', 'loopy_loop_closer']
+
+
+@pytest.mark.parametrize('pkg', PACKAGES)
+def test_package_manifest(pkg):
+    root = REPO / 'src' / pkg
+    xml = ET.parse(root / 'package.xml').getroot()
+    assert xml.get('format') == '3' and xml.findtext('name') == pkg
+    assert xml.find('export/build_type').text == 'ament_python'
+    assert (root / 'resource' / pkg).exists() and (root / 'setup.cfg').exists()
+    assert f'$base/lib/{pkg}' in (root / 'setup.cfg').read_text()
+
+
+def test_colcon_build_and_run_installed_executable(tmp_path, ros_env, small_bag):
+    ws = tmp_path / 'ws'
+    shutil.copytree(REPO / 'src', ws / 'src')
+    shutil.copy(REPO / 'colcon.meta', ws / 'colcon.meta')
+    env = dict(ros_env, PATH=f'{VENV_BIN}:{ros_env["PATH"]}')
+    r = subprocess.run([str(VENV_BIN / 'colcon'), 'build', '--event-handlers', 'console_direct-'],
+                       cwd=ws, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert 'Summary: 4 packages finished' in r.stdout
+    for pkg in PACKAGES:
+        assert (ws / 'install' / pkg / 'share' / pkg / 'package.xml').exists()
+        assert (ws / 'install' / pkg / 'share' / 'ament_index' / 'resource_index' / 'packages' / pkg).exists()
+    exe = ws / 'install' / 'loopy_msgs_py' / 'lib' / 'loopy_msgs_py' / 'bag_player_node'
+    assert exe.exists()
+    # what `ros2 run loopy_msgs_py bag_player_node` runs, after sourcing the workspace
+    cmd = (f'source {ws}/install/setup.bash && python -c "import loopy_msgs_py; print(loopy_msgs_py.__file__)" && '
+           f'{exe} --ros-args -p bag:={small_bag} -p rate:=0.0 -p duration:=0.2')
+    r = subprocess.run(['bash', '-c', cmd], env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert str(ws / 'install' / 'loopy_msgs_py') in r.stdout.splitlines()[0]   # the installed copy, not src
+    assert 'finished: 7 frames published' in r.stdout + r.stderr
