@@ -20,7 +20,7 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
-
+            'loopy-offline = loopy_tracker.offline:main',
         ],
     },
 )

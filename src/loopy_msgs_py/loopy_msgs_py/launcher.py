@@ -16,10 +16,10 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 from . import topics
+from .presets import preset_file
 from .process_env import ros_environment
 
 GRAPH_NODES = [  # (package, executable, role)
@@ -28,16 +28,6 @@ GRAPH_NODES = [  # (package, executable, role)
     ('loopy_loop_closer', 'loop_closer_node', 'loop closer'),
 ]
 CAMERA_TOPICS = [topics.COLOR_IMAGE, topics.DEPTH_IMAGE, topics.COLOR_INFO, topics.CLOCK]
-
-
-def preset_path(name: str) -> Path:
-    p = Path(name)
-    if p.suffix in ('.yaml', '.yml') and p.exists():
-        return p
-    p = Path(str(resources.files('loopy_msgs_py') / 'config' / 'presets' / f'{name}.yaml'))
-    if not p.exists():
-        raise SystemExit(f"unknown preset '{name}' (no {p})")
-    return p
 
 
 def find_executable(name: str) -> str | None:
@@ -94,7 +84,10 @@ def run(a) -> int:
     log_dir.mkdir(exist_ok=True)
     domain = a.domain_id if a.domain_id is not None else int(os.environ.get('ROS_DOMAIN_ID', os.getpid() % 100 + 1))
     env = ros_environment(domain, log_dir / 'ros')
-    preset = preset_path(a.preset)
+    try:
+        preset = preset_file(a.preset)
+    except ValueError as exc:
+        raise SystemExit(str(exc))
     ros_args = ['--ros-args', '--params-file', str(preset), '-p', 'use_sim_time:=true']
 
     wanted = [n for n in GRAPH_NODES if not (a.no_loop_closure and n[1] == 'loop_closer_node')]

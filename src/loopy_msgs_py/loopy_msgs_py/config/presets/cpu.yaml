@@ -12,6 +12,7 @@
     mapping_window: 6
     tracking_iters: 20
     mapping_iters: 30
+    mapping_first_iters: 200
     tracking_pixels: 800
     tracking_pixel_sampling: gradient
     tracking_gradient_pool: 20000

@@ -12,6 +12,7 @@
     mapping_window: 12
     tracking_iters: 40
     mapping_iters: 300
+    mapping_first_iters: 1500
     tracking_pixels: 1500
     tracking_pixel_sampling: uniform
     mapping_pixels: 5000

@@ -12,6 +12,7 @@
     mapping_window: 20
     tracking_iters: 100
     mapping_iters: 300
+    mapping_first_iters: 1500
     tracking_pixels: 5000
     tracking_pixel_sampling: gradient
     tracking_gradient_pool: 75000

@@ -1,0 +1,111 @@
+"""Typed configuration with the paper's defaults (Replica column), and preset loading.
+
+Presets are the YAML files in ``loopy_msgs_py/config/presets`` (``/**: ros__parameters:`` sections, so the
+same file feeds ``--params-file``); their flat keys map onto these dataclass fields by name.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+from loopy_msgs_py.presets import preset_params
+
+
+@dataclass
+class PointCloudConfig:
+    dynamic_resolution: bool = True
+    r_add_min: float = 0.02          # m, at strong colour edges
+    r_add_max: float = 0.08          # m, on flat colour
+    r_add_fixed: float = 0.04        # m, when dynamic_resolution is off
+    grad_low: float = 0.05           # Sobel magnitude (grey in [0,1]) below which r_add = r_add_max
+    grad_high: float = 0.4           # above which r_add = r_add_min
+    query_factor: float = 2.0        # r_query = query_factor * r_add
+    points_per_ray: int = 3          # added evenly in [band_near, band_far] * d
+    add_pixels_uniform: int = 3000   # pixels proposed per mapping frame
+    add_pixels_gradient: int = 1000
+    feature_dim: int = 32
+    feature_init_std: float = 0.1
+    knn: int = 8
+    min_neighbors: int = 2
+
+
+@dataclass
+class RenderConfig:
+    samples: int = 5
+    band_near: float = 0.98
+    band_far: float = 1.02
+    min_valid_samples: int = 3
+    occupancy_scale: float = 0.1     # alpha = sigmoid(occupancy_scale * raw)
+
+
+@dataclass
+class TrackingConfig:
+    iters: int = 40
+    pixels: int = 1500
+    pixel_sampling: str = 'uniform'  # 'uniform' or 'gradient'
+    gradient_pool: int = 75000
+    lambda_t: float = 0.5
+    lr_rot: float = 0.002
+    lr_trans: float = 0.002
+    outlier_factor: float = 10.0     # pixels whose depth residual exceeds this times the median are masked
+    const_velocity: bool = True
+
+
+@dataclass
+class MappingConfig:
+    every: int = 5
+    keyframe_every: int = 5
+    window: int = 12
+    iters: int = 300
+    first_iters: int = 1500          # more iterations on the first frame (Point-SLAM)
+    pixels: int = 5000
+    lambda_m: float = 0.1
+    geometry_fraction: float = 0.4   # share of iterations in the geometry-only stage
+    lr_geo_feat: float = 0.03
+    lr_col_feat: float = 0.005
+    lr_color_decoder: float = 0.005
+    lr_pe: float = 0.005
+    pool_factor: int = 4             # neighbours are precomputed for pool_factor * pixels rays per frame
+
+
+@dataclass
+class SlamConfig:
+    preset: str = 'replica'
+    device: str = 'cpu'
+    seed: int = 0
+    points: PointCloudConfig = field(default_factory=PointCloudConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    mapping: MappingConfig = field(default_factory=MappingConfig)
+
+    # flat preset keys -> (section, field)
+    ALIASES = {
+        'map_every': ('mapping', 'every'), 'keyframe_every': ('mapping', 'keyframe_every'),
+        'mapping_window': ('mapping', 'window'), 'mapping_iters': ('mapping', 'iters'),
+        'mapping_first_iters': ('mapping', 'first_iters'), 'mapping_pixels': ('mapping', 'pixels'),
+        'lambda_m': ('mapping', 'lambda_m'), 'tracking_iters': ('tracking', 'iters'),
+        'tracking_pixels': ('tracking', 'pixels'), 'tracking_pixel_sampling': ('tracking', 'pixel_sampling'),
+        'tracking_gradient_pool': ('tracking', 'gradient_pool'), 'lambda_t': ('tracking', 'lambda_t'),
+        'dynamic_resolution': ('points', 'dynamic_resolution'),
+    }
+
+    def apply(self, params: dict) -> 'SlamConfig':
+        """Set fields from flat keys (preset names, or 'section.field'); unknown keys are ignored here
+        because the same preset file also configures the other nodes."""
+        for key, value in params.items():
+            if key in ('preset', 'device', 'seed'):
+                setattr(self, key, type(getattr(self, key))(value))
+                continue
+            target = self.ALIASES.get(key) or (tuple(key.split('.', 1)) if '.' in key else None)
+            if target is None:
+                continue
+            section = getattr(self, target[0])
+            if target[1] not in {f.name for f in fields(section)}:
+                raise ValueError(f'unknown parameter {key}')
+            current = getattr(section, target[1])
+            setattr(section, target[1], type(current)(value) if not isinstance(current, bool) else
+                    (value if isinstance(value, bool) else str(value).lower() == 'true'))
+        return self
+
+
+def load_preset(name: str, overrides: dict | None = None) -> SlamConfig:
+    return SlamConfig().apply(preset_params(name)).apply(overrides or {})

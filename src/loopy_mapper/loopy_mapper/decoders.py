@@ -1,0 +1,106 @@
+"""The MLP decoders of Point-SLAM / Loopy-SLAM and their learnable Gaussian Fourier positional encodings.
+
+h (geometry): occupancy logit from PE(x) and the interpolated geometry feature, 5 layers of width 32, a skip
+at layer 2, the feature injected at every layer (NICE-SLAM's fine-decoder layout). Pretrained, frozen in SLAM.
+g (colour): RGB from PE(x) and the interpolated colour feature, 5 layers of width 128, Softplus, optimised
+during mapping. Both PEs stay learnable (paper Sec. 3.1). Parameters are stored as plain typed arrays
+(safetensors), never pickles.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+
+class GaussianFourierFeatures(nn.Module):
+    """gamma(x) = [sin(2 pi B x), cos(2 pi B x)] with a learnable B ~ N(0, sigma^2) (Tancik et al. 2020)."""
+
+    def __init__(self, n_freq: int = 16, sigma: float = 1.0, generator: torch.Generator | None = None):
+        super().__init__()
+        self.B = nn.Parameter(torch.randn(3, n_freq, generator=generator) * sigma)
+
+    @property
+    def dim(self) -> int:
+        return 2 * self.B.shape[1]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        proj = 2 * torch.pi * (x @ self.B)
+        return torch.cat([torch.sin(proj), torch.cos(proj)], dim=-1)
+
+
+class FeatureMLP(nn.Module):
+    """MLP on PE(x) with the interpolated feature added at every layer and PE(x) re-fed after a skip layer."""
+
+    def __init__(self, pe: GaussianFourierFeatures, feature_dim: int, hidden: int, layers: int, out_dim: int,
+                 skips=(2,), activation: str = 'relu'):
+        super().__init__()
+        self.pe, self.skips = pe, set(skips)
+        ins = [pe.dim] + [hidden + (pe.dim if i in self.skips else 0) for i in range(layers - 1)]
+        self.linears = nn.ModuleList(nn.Linear(i, hidden) for i in ins)
+        self.feature_linears = nn.ModuleList(nn.Linear(feature_dim, hidden) for _ in range(layers))
+        self.out = nn.Linear(hidden, out_dim)
+        self.act = nn.ReLU() if activation == 'relu' else nn.Softplus(beta=100)
+
+    def forward(self, x: torch.Tensor, feature: torch.Tensor) -> torch.Tensor:
+        e = self.pe(x)
+        h = e
+        for i, (lin, flin) in enumerate(zip(self.linears, self.feature_linears)):
+            h = self.act(lin(h)) + flin(feature)
+            if i in self.skips:
+                h = torch.cat([e, h], dim=-1)
+        return self.out(h)
+
+
+class Decoders(nn.Module):
+    def __init__(self, feature_dim: int = 32, seed: int = 0):
+        super().__init__()
+        g = torch.Generator().manual_seed(seed)
+        self.geometry = FeatureMLP(GaussianFourierFeatures(16, 1.0, g), feature_dim, 32, 5, 1, skips=(2,),
+                                   activation='relu')
+        self.color = FeatureMLP(GaussianFourierFeatures(16, 1.0, g), feature_dim, 128, 5, 3, skips=(2,),
+                                activation='softplus')
+
+    def occupancy_logit(self, x: torch.Tensor, f_geo: torch.Tensor) -> torch.Tensor:
+        return self.geometry(x, f_geo).squeeze(-1)
+
+    def rgb(self, x: torch.Tensor, f_col: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.color(x, f_col))
+
+    def freeze_geometry(self) -> None:
+        """SLAM mode: the geometry MLP is fixed, its positional encoding is not."""
+        for name, p in self.geometry.named_parameters():
+            p.requires_grad_(name.startswith('pe.'))
+
+    def mlp_parameters(self, which: str) -> list[nn.Parameter]:
+        mlp = self.geometry if which == 'geometry' else self.color
+        return [p for n, p in mlp.named_parameters() if not n.startswith('pe.')]
+
+    def save(self, path: str | Path) -> None:
+        save_file({k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}, str(path))
+
+    def load(self, path: str | Path, only: str | None = None) -> 'Decoders':
+        """Load all tensors, or only those under ``only`` ('geometry', 'color')."""
+        state = load_file(str(path))
+        if only is not None:
+            state = {k: v for k, v in state.items() if k.startswith(only + '.')}
+        missing = set(state) - set(self.state_dict())
+        if missing:
+            raise ValueError(f'{path}: unexpected tensors {sorted(missing)[:5]}')
+        self.load_state_dict(state, strict=only is None)
+        return self
+
+
+PRETRAINED_GEOMETRY = Path(__file__).with_name('weights') / 'geometry_decoder.safetensors'
+
+
+def make_decoders(feature_dim: int = 32, seed: int = 0, device: str = 'cpu', pretrained: bool = True) -> Decoders:
+    dec = Decoders(feature_dim, seed)
+    if pretrained:
+        if not PRETRAINED_GEOMETRY.exists():
+            raise FileNotFoundError(f'{PRETRAINED_GEOMETRY} missing: run loopy-pretrain-decoder')
+        dec.load(PRETRAINED_GEOMETRY, only='geometry')
+    dec.freeze_geometry()
+    return dec.to(device)

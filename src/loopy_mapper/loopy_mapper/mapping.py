@@ -1,0 +1,193 @@
+"""Mapping (Eq. 4): grow the neural point cloud and optimise its features over a keyframe window.
+
+Sample positions do not move during a mapping call, so neighbours and interpolation weights are computed
+once for a pool of rays per window frame and reused by every iteration.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .config import SlamConfig
+from .decoders import Decoders
+from .frame import PreparedFrame, sample_pixels
+from .neural_point_cloud import NeuralPointCloud
+from .rendering import decode_and_composite, sample_depths
+
+
+@dataclass
+class Keyframe:
+    frame: PreparedFrame
+    T_wc: np.ndarray
+    index: int
+
+
+def world_rays(frame: PreparedFrame, T_wc: np.ndarray, pix: np.ndarray):
+    R = torch.as_tensor(T_wc[:3, :3], dtype=torch.float32, device=frame.depth.device)
+    t = torch.as_tensor(T_wc[:3, 3], dtype=torch.float32, device=frame.depth.device)
+    idx = torch.as_tensor(pix, device=frame.depth.device)
+    dirs = frame.dirs_cam[idx] @ R.T
+    return t.expand(len(pix), 3), dirs
+
+
+def add_points(cloud: NeuralPointCloud, frame: PreparedFrame, T_wc: np.ndarray, cfg: SlamConfig,
+               rng: np.random.Generator) -> int:
+    """Point-SLAM point adding: a location gets 3 points along its ray when no point lies within r_add."""
+    pc = cfg.points
+    pix = np.unique(np.concatenate([
+        sample_pixels(frame, pc.add_pixels_uniform, rng, 'uniform'),
+        sample_pixels(frame, pc.add_pixels_gradient, rng, 'gradient', pool=pc.add_pixels_gradient * 4)]))
+    if len(pix) == 0:
+        return 0
+    d = frame.depth.cpu().numpy()[pix]
+    dirs = frame.dirs_cam.cpu().numpy()[pix] @ T_wc[:3, :3].T
+    p = T_wc[:3, 3] + dirs * d[:, None]
+    r_add = frame.r_add[pix]
+    keep = ~cloud.has_point_within(p, r_add)
+    # thin the batch itself: one candidate per r_add-sized cell
+    keys = np.floor(p[keep] / r_add[keep, None]).astype(np.int64)
+    keys = np.concatenate([keys, np.round(r_add[keep] * 1000).astype(np.int64)[:, None]], 1)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    sel = np.flatnonzero(keep)[np.sort(first)]
+    if len(sel) == 0:
+        return 0
+    t = np.linspace(cfg.render.band_near, cfg.render.band_far, pc.points_per_ray)
+    new = (T_wc[:3, 3] + dirs[sel, None, :] * (d[sel, None, None] * t[None, :, None])).reshape(-1, 3)
+    cloud.add(new, np.repeat(pc.query_factor * r_add[sel], pc.points_per_ray))
+    return len(new)
+
+
+def frustum_overlap(kf: Keyframe, pts_world: np.ndarray) -> float:
+    intr = kf.frame.intrinsics
+    T_cw = np.linalg.inv(kf.T_wc)
+    pc = pts_world @ T_cw[:3, :3].T + T_cw[:3, 3]
+    z = pc[:, 2]
+    ok = z > 0.05
+    u = intr.fx * pc[ok, 0] / z[ok] + intr.cx
+    v = intr.fy * pc[ok, 1] / z[ok] + intr.cy
+    inside = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+    return float(inside.sum()) / max(len(pts_world), 1)
+
+
+def select_window(keyframes: list[Keyframe], current: Keyframe, window: int, rng: np.random.Generator) -> list[Keyframe]:
+    """The keyframes that overlap the current frustum most, plus the last keyframe and the current frame."""
+    if not keyframes:
+        return [current]
+    pix = sample_pixels(current.frame, 200, rng)
+    d = current.frame.depth.cpu().numpy()[pix]
+    pts = current.T_wc[:3, 3] + (current.frame.dirs_cam.cpu().numpy()[pix] @ current.T_wc[:3, :3].T) * d[:, None]
+    others = keyframes[:-1]
+    scores = np.array([frustum_overlap(k, pts) for k in others])
+    chosen = [others[i] for i in np.argsort(-scores)[:max(window - 2, 0)] if scores[i] > 0]
+    return chosen + [keyframes[-1], current]
+
+
+class RayPool:
+    """Rays of the window frames with fixed samples, neighbour weights and local feature indices."""
+
+    def __init__(self, cloud: NeuralPointCloud, frames: list[Keyframe], n_per_frame: int, cfg: SlamConfig,
+                 rng: np.random.Generator, exclude: dict[int, np.ndarray] | None = None):
+        rc, pc = cfg.render, cfg.points
+        origins, dirs, depth, rgb, rq = [], [], [], [], []
+        for kf in frames:
+            pix = sample_pixels(kf.frame, n_per_frame, rng, exclude=(exclude or {}).get(kf.index))
+            o, d = world_rays(kf.frame, kf.T_wc, pix)
+            origins.append(o)
+            dirs.append(d)
+            depth.append(kf.frame.depth[torch.as_tensor(pix)])
+            rgb.append(kf.frame.rgb[torch.as_tensor(pix)])
+            rq.append(2 * kf.frame.r_add[pix])
+        o, d = torch.cat(origins), torch.cat(dirs)
+        self.depth_obs, self.rgb_obs = torch.cat(depth), torch.cat(rgb)
+        self.z = sample_depths(self.depth_obs, rc)
+        self.x = o[:, None, :] + self.z[..., None] * d[:, None, :]
+        r, s = self.z.shape
+        nb = cloud.neighbours(self.x.reshape(-1, 3).cpu().numpy(), np.repeat(np.concatenate(rq), s), pc.knn)
+        self.sample_valid = nb.valid(pc.min_neighbors).reshape(r, s).float()
+        idx = nb.index
+        used = torch.unique(idx[idx >= 0])
+        self.global_index = used                                  # the points whose features matter
+        lookup = torch.full((len(cloud),), -1, dtype=torch.long)
+        lookup[used] = torch.arange(len(used))
+        self.local = torch.where(idx >= 0, lookup[idx.clamp(min=0)], torch.zeros_like(idx))
+        pos = torch.from_numpy(cloud.positions)[idx.clamp(min=0)]
+        w = 1.0 / ((pos - self.x.reshape(-1, 1, 3).cpu()).pow(2).sum(-1) + 1e-6) * (idx >= 0)
+        self.weights = (w / w.sum(1, keepdim=True).clamp(min=1e-12)).to(self.x.device)
+        self.local = self.local.to(self.x.device)
+        self.ray_valid = self.sample_valid.sum(1) >= rc.min_valid_samples
+
+    def __len__(self) -> int:
+        return len(self.depth_obs)
+
+    def features(self, feats: torch.Tensor, rays: torch.Tensor) -> torch.Tensor:
+        s = self.z.shape[1]
+        q = (rays[:, None] * s + torch.arange(s, device=rays.device)[None]).reshape(-1)
+        return (self.weights[q][..., None] * feats[self.local[q]]).sum(1).reshape(len(rays), s, -1)
+
+
+class Mapper:
+    """Owns one neural point cloud and the decoders; maps frames with known poses."""
+
+    def __init__(self, cfg: SlamConfig, decoders: Decoders, cloud: NeuralPointCloud | None = None):
+        self.cfg, self.decoders = cfg, decoders
+        self.cloud = cloud or NeuralPointCloud(cfg.points.feature_dim, cfg.device, cfg.points.feature_init_std,
+                                               cfg.seed)
+        self.keyframes: list[Keyframe] = []
+        self.rng = np.random.default_rng(cfg.seed)
+        self.last_loss = float('nan')
+
+    def map(self, frame: PreparedFrame, T_wc: np.ndarray, index: int, iters: int | None = None,
+            add: bool = True, is_keyframe: bool = False) -> dict:
+        cfg = self.cfg
+        current = Keyframe(frame, T_wc, index)
+        added = add_points(self.cloud, frame, T_wc, cfg, self.rng) if add else 0
+        window = select_window(self.keyframes, current, cfg.mapping.window, self.rng)
+        loss = self.optimize(window, iters if iters is not None else cfg.mapping.iters)
+        if is_keyframe:
+            self.keyframes.append(current)
+        return {'points_added': added, 'points': len(self.cloud), 'window': len(window), 'loss': loss}
+
+    def optimize(self, window: list[Keyframe], iters: int, exclude: dict[int, np.ndarray] | None = None) -> float:
+        cfg, mc = self.cfg, self.cfg.mapping
+        if iters <= 0 or len(self.cloud) == 0:
+            return float('nan')
+        per_frame = max(1, mc.pool_factor * mc.pixels // len(window))
+        pool = RayPool(self.cloud, window, per_frame, cfg, self.rng, exclude)
+        rays_ok = torch.nonzero(pool.ray_valid).squeeze(1)
+        if len(rays_ok) == 0:
+            return float('nan')
+        gi = pool.global_index
+        f_geo = torch.nn.Parameter(self.cloud.f_geo[gi].clone())
+        f_col = torch.nn.Parameter(self.cloud.f_col[gi].clone())
+        dec = self.decoders
+        geo_opt = torch.optim.Adam([{'params': [f_geo], 'lr': mc.lr_geo_feat},
+                                    {'params': [dec.geometry.pe.B], 'lr': mc.lr_pe}])
+        col_opt = torch.optim.Adam([{'params': [f_geo], 'lr': mc.lr_geo_feat},
+                                    {'params': [f_col], 'lr': mc.lr_col_feat},
+                                    {'params': dec.mlp_parameters('color'), 'lr': mc.lr_color_decoder},
+                                    {'params': [dec.geometry.pe.B, dec.color.pe.B], 'lr': mc.lr_pe}])
+        n_geo = int(round(iters * mc.geometry_fraction))
+        loss_val = float('nan')
+        for it in range(iters):
+            geometry_stage = it < n_geo
+            rays = rays_ok[torch.as_tensor(self.rng.choice(len(rays_ok), min(mc.pixels, len(rays_ok)),
+                                                           replace=False))]
+            fg = pool.features(f_geo, rays)
+            fc = None if geometry_stage else pool.features(f_col, rays)
+            res = decode_and_composite(dec, pool.x[rays], pool.z[rays], fg, fc, pool.sample_valid[rays],
+                                       cfg.render)
+            loss = (res.depth - pool.depth_obs[rays]).abs().mean()
+            if not geometry_stage:
+                loss = loss + mc.lambda_m * (res.color - pool.rgb_obs[rays]).abs().sum(-1).mean()
+            opt = geo_opt if geometry_stage else col_opt
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            loss_val = float(loss.detach())
+        with torch.no_grad():
+            self.cloud.f_geo[gi] = f_geo.detach()
+            self.cloud.f_col[gi] = f_col.detach()
+        self.last_loss = loss_val
+        return loss_val

@@ -1,0 +1,107 @@
+"""The neural point cloud of Point-SLAM: anchored points with geometry and colour features.
+
+Positions stay fixed once added (corrections move a whole submap rigidly); features are optimised.
+Neighbour search is a scipy cKDTree (measured at about 0.2 s for 100k queries against 300k points on this
+machine, as fast as open3d.core.nns and hundreds of times faster than brute force in torch).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+
+@dataclass
+class Neighbours:
+    """KNN of sample positions: indices into the cloud (-1 where none), per-query counts."""
+    index: torch.Tensor      # (Q, K) long, -1 = no neighbour
+    count: torch.Tensor      # (Q,) neighbours within radius
+
+    def valid(self, min_neighbors: int) -> torch.Tensor:
+        return self.count >= min_neighbors
+
+
+class NeuralPointCloud:
+    def __init__(self, feature_dim: int = 32, device: str = 'cpu', init_std: float = 0.1, seed: int = 0):
+        self.device = torch.device(device)
+        self.feature_dim, self.init_std = feature_dim, init_std
+        self.positions = np.zeros((0, 3), np.float32)
+        self.f_geo = torch.zeros((0, feature_dim), device=self.device)
+        self.f_col = torch.zeros((0, feature_dim), device=self.device)
+        self.r_query = np.zeros(0, np.float32)           # per point, from the pixel it was added at
+        self._gen = torch.Generator().manual_seed(seed)
+        self._tree: cKDTree | None = None
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+    @property
+    def tree(self) -> cKDTree:
+        if self._tree is None or self._tree.n != len(self.positions):
+            self._tree = cKDTree(self.positions) if len(self.positions) else None
+        return self._tree
+
+    def add(self, positions: np.ndarray, r_query: np.ndarray, f_geo: torch.Tensor | None = None,
+            f_col: torch.Tensor | None = None) -> np.ndarray:
+        """Append points (features N(0, init_std) unless given); returns their indices."""
+        n = len(positions)
+        start = len(self.positions)
+        self.positions = np.concatenate([self.positions, positions.astype(np.float32)])
+        self.r_query = np.concatenate([self.r_query, np.broadcast_to(r_query, (n,)).astype(np.float32)])
+        new_g = f_geo if f_geo is not None else torch.randn(n, self.feature_dim, generator=self._gen) * self.init_std
+        new_c = f_col if f_col is not None else torch.randn(n, self.feature_dim, generator=self._gen) * self.init_std
+        self.f_geo = torch.cat([self.f_geo, new_g.to(self.device)])
+        self.f_col = torch.cat([self.f_col, new_c.to(self.device)])
+        self._tree = None
+        return np.arange(start, start + n)
+
+    def has_point_within(self, x: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        """For each location, whether an existing point lies within its radius."""
+        if len(self) == 0:
+            return np.zeros(len(x), bool)
+        d, _ = self.tree.query(x, k=1, distance_upper_bound=float(np.max(radius)))
+        return d <= radius
+
+    def neighbours(self, x: np.ndarray, radius: np.ndarray | float, k: int = 8) -> Neighbours:
+        """K nearest points within ``radius`` (scalar or per query) of each query position."""
+        q = len(x)
+        if len(self) == 0:
+            return Neighbours(torch.full((q, k), -1, dtype=torch.long), torch.zeros(q, dtype=torch.long))
+        radius = np.broadcast_to(np.asarray(radius, np.float64), (q,))
+        d, idx = self.tree.query(x, k=k, distance_upper_bound=float(radius.max()))
+        inside = d <= radius[:, None]
+        idx = np.where(inside, idx, -1)
+        return Neighbours(torch.from_numpy(idx).long(), torch.from_numpy(inside.sum(1)).long())
+
+    def interpolate(self, x: torch.Tensor, nb: Neighbours, features: torch.Tensor, eps: float = 1e-6):
+        """Inverse-squared-distance weighted features at x (Q,3); differentiable in x and in ``features``."""
+        idx = nb.index.to(x.device)
+        safe = idx.clamp(min=0)
+        pts = torch.from_numpy(self.positions).to(x.device)[safe]          # (Q, K, 3)
+        w = 1.0 / ((pts - x[:, None, :]).pow(2).sum(-1) + eps)
+        w = w * (idx >= 0)
+        w = w / w.sum(1, keepdim=True).clamp(min=1e-12)
+        return (w[..., None] * features[safe]).sum(1)
+
+    def in_frustum(self, T_wc: np.ndarray, K: np.ndarray, width: int, height: int, max_depth: float) -> np.ndarray:
+        T_cw = np.linalg.inv(T_wc)
+        pc = self.positions @ T_cw[:3, :3].T + T_cw[:3, 3]
+        z = pc[:, 2]
+        with np.errstate(divide='ignore', invalid='ignore'):
+            u = K[0, 0] * pc[:, 0] / z + K[0, 2]
+            v = K[1, 1] * pc[:, 1] / z + K[1, 2]
+        return (z > 0.05) & (z < max_depth) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Plain typed arrays (for safetensors / npz and PointCloud2), never pickles."""
+        return {'positions': self.positions, 'r_query': self.r_query,
+                'f_geo': self.f_geo.detach().cpu().numpy(), 'f_col': self.f_col.detach().cpu().numpy()}
+
+    @staticmethod
+    def from_state(state: dict, device: str = 'cpu') -> 'NeuralPointCloud':
+        pc = NeuralPointCloud(state['f_geo'].shape[1], device)
+        pc.add(np.asarray(state['positions']), np.asarray(state['r_query']),
+               torch.as_tensor(np.asarray(state['f_geo'])), torch.as_tensor(np.asarray(state['f_col'])))
+        return pc

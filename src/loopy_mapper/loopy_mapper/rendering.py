@@ -1,0 +1,89 @@
+"""Point-SLAM rendering: samples in a thin band around the observed depth, occupancies and colours from the
+decoders on interpolated neighbour features, volume-rendering weights, depth, colour and depth variance."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .config import RenderConfig
+from .decoders import Decoders
+from .neural_point_cloud import NeuralPointCloud
+
+
+@dataclass
+class RenderResult:
+    depth: torch.Tensor       # (R,)
+    color: torch.Tensor | None  # (R, 3)
+    variance: torch.Tensor    # (R,)
+    valid: torch.Tensor       # (R,) bool: at least min_valid_samples samples had neighbours
+
+
+def sample_depths(depth_obs: torch.Tensor, cfg: RenderConfig) -> torch.Tensor:
+    """(R, S) depths evenly in [band_near, band_far] * d."""
+    t = torch.linspace(cfg.band_near, cfg.band_far, cfg.samples, device=depth_obs.device)
+    return depth_obs[:, None] * t[None, :]
+
+
+def composite(alpha: torch.Tensor, z: torch.Tensor, rgb: torch.Tensor | None):
+    """Volume-rendering weights w_i = alpha_i prod_{j<i} (1 - alpha_j) and the rendered quantities."""
+    trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha[:, :-1] + 1e-10], 1), 1)
+    w = alpha * trans
+    depth = (w * z).sum(1)
+    var = (w * (z - depth[:, None]).pow(2)).sum(1)
+    color = (w[..., None] * rgb).sum(1) if rgb is not None else None
+    return depth, color, var
+
+
+def decode_and_composite(decoders: Decoders, x: torch.Tensor, z: torch.Tensor, f_geo: torch.Tensor,
+                         f_col: torch.Tensor | None, sample_valid: torch.Tensor, cfg: RenderConfig) -> RenderResult:
+    """x (R, S, 3), z (R, S), interpolated features (R, S, C), sample_valid (R, S)."""
+    r, s = z.shape
+    xf = x.reshape(-1, 3)
+    raw = decoders.occupancy_logit(xf, f_geo.reshape(r * s, -1)).reshape(r, s)
+    alpha = torch.sigmoid(cfg.occupancy_scale * raw) * sample_valid
+    rgb = decoders.rgb(xf, f_col.reshape(r * s, -1)).reshape(r, s, 3) if f_col is not None else None
+    depth, color, var = composite(alpha, z, rgb)
+    return RenderResult(depth, color, var, sample_valid.sum(1) >= cfg.min_valid_samples)
+
+
+def render_rays(cloud: NeuralPointCloud, decoders: Decoders, origins: torch.Tensor, dirs: torch.Tensor,
+                depth_obs: torch.Tensor, r_query: np.ndarray, cfg: RenderConfig, k: int = 8,
+                min_neighbors: int = 2, with_color: bool = True) -> RenderResult:
+    """Render rays whose samples may move (tracking): neighbours are searched at the current positions and
+    the interpolation stays differentiable in the sample positions."""
+    z = sample_depths(depth_obs, cfg)
+    x = origins[:, None, :] + z[..., None] * dirs[:, None, :]
+    xf = x.reshape(-1, 3)
+    nb = cloud.neighbours(xf.detach().cpu().numpy(), np.repeat(r_query, cfg.samples), k)
+    f_geo = cloud.interpolate(xf, nb, cloud.f_geo)
+    f_col = cloud.interpolate(xf, nb, cloud.f_col) if with_color else None
+    valid = nb.valid(min_neighbors).to(x.device).reshape(z.shape)
+    return decode_and_composite(decoders, x, z, f_geo, f_col, valid.float(), cfg)
+
+
+def render_frame(cloud: NeuralPointCloud, decoders: Decoders, frame, T_wc: np.ndarray, cfg: RenderConfig,
+                 k: int = 8, min_neighbors: int = 2, chunk: int = 20000) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Full-image depth (m), colour (uint8) and ray validity; pixels without observed depth use the frame's
+    median depth as their band centre (the fallback band)."""
+    with torch.no_grad():
+        depth_obs = frame.depth.clone()
+        valid_obs = depth_obs > 0
+        fallback = depth_obs[valid_obs].median() if valid_obs.any() else torch.tensor(1.0)
+        depth_obs[~valid_obs] = fallback
+        R = torch.as_tensor(T_wc[:3, :3], dtype=torch.float32, device=depth_obs.device)
+        t = torch.as_tensor(T_wc[:3, 3], dtype=torch.float32, device=depth_obs.device)
+        dirs = frame.dirs_cam @ R.T
+        out_d, out_c, out_v = [], [], []
+        for s in range(0, len(depth_obs), chunk):
+            sl = slice(s, s + chunk)
+            res = render_rays(cloud, decoders, t.expand(dirs[sl].shape[0], 3), dirs[sl], depth_obs[sl],
+                              2 * frame.r_add[sl], cfg, k, min_neighbors)
+            out_d.append(res.depth)
+            out_c.append(res.color)
+            out_v.append(res.valid)
+        h, w = frame.intrinsics.height, frame.intrinsics.width
+        depth = torch.cat(out_d).reshape(h, w).cpu().numpy()
+        color = (torch.cat(out_c).clamp(0, 1).reshape(h, w, 3).cpu().numpy() * 255 + 0.5).astype(np.uint8)
+        return depth, color, torch.cat(out_v).reshape(h, w).cpu().numpy()
