@@ -35,6 +35,10 @@ class RenderConfig:
     band_far: float = 1.02
     min_valid_samples: int = 3
     occupancy_scale: float = 0.1     # alpha = sigmoid(occupancy_scale * raw)
+    # Mapping (and decoder pretraining) centre each ray's band on the observed depth times (1 + u),
+    # u ~ U(-train_jitter, train_jitter), so the occupancy field must be right around the surface and not
+    # only at the band centre (see docs/deviations.md).
+    train_jitter: float = 0.01
 
 
 @dataclass
@@ -48,6 +52,8 @@ class TrackingConfig:
     lr_trans: float = 0.002
     outlier_factor: float = 10.0     # pixels whose depth residual exceeds this times the median are masked
     const_velocity: bool = True
+    normalize_depth: bool = True     # divide the depth residual by the rendered depth std (Eq. 3)
+    variance_floor: float = 1e-4     # m^2 added to the rendered variance, which is held constant (see deviations)
 
 
 @dataclass

@@ -101,7 +101,9 @@ class RayPool:
             rq.append(2 * kf.frame.r_add[pix])
         o, d = torch.cat(origins), torch.cat(dirs)
         self.depth_obs, self.rgb_obs = torch.cat(depth), torch.cat(rgb)
-        self.z = sample_depths(self.depth_obs, rc)
+        jitter = torch.as_tensor(rng.uniform(-rc.train_jitter, rc.train_jitter, len(self.depth_obs)),
+                                 dtype=self.depth_obs.dtype, device=self.depth_obs.device)
+        self.z = sample_depths(self.depth_obs * (1 + jitter), rc)
         self.x = o[:, None, :] + self.z[..., None] * d[:, None, :]
         r, s = self.z.shape
         nb = cloud.neighbours(self.x.reshape(-1, 3).cpu().numpy(), np.repeat(np.concatenate(rq), s), pc.knn)

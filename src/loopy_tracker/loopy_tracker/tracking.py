@@ -70,7 +70,8 @@ class FrameTracker:
                 break
             med = depth_err[valid].median().detach()
             valid = valid & (depth_err < tc.outlier_factor * med.clamp(min=1e-3))
-            per_ray = depth_err / torch.sqrt(res.variance + 1e-10) + tc.lambda_t * (res.color - c_obs).abs().sum(-1)
+            sigma = torch.sqrt(res.variance.detach() + tc.variance_floor) if tc.normalize_depth else 1.0
+            per_ray = depth_err / sigma + tc.lambda_t * (res.color - c_obs).abs().sum(-1)
             loss = per_ray[valid].mean()
             value = float(loss.detach())
             if value < best[0]:

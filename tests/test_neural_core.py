@@ -1,0 +1,142 @@
+"""The Point-SLAM core on synthetic frames with exact ground truth (ROS-free)."""
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from loopy_mapper.config import load_preset
+from loopy_mapper.decoders import Decoders, make_decoders
+from loopy_mapper.frame import prepare_frame, r_add_from_gradient, sample_pixels
+from loopy_mapper.mapping import Mapper, world_rays
+from loopy_mapper.neural_point_cloud import NeuralPointCloud
+from loopy_mapper.rendering import render_rays
+from loopy_msgs_py.synthetic.generate import SequenceSpec
+from loopy_msgs_py.synthetic.renderer import RoomRenderer
+from loopy_msgs_py.synthetic.room import build_room
+from loopy_msgs_py.synthetic.trajectory import loop_trajectory
+from loopy_tracker.tracking import FrameTracker
+
+W, H = 160, 120
+
+
+@pytest.fixture(scope='module')
+def scene():
+    torch.manual_seed(0)
+    spec = SequenceSpec(width=W, height=H)
+    return RoomRenderer(build_room(0), spec.intrinsics()), loop_trajectory(300), spec.intrinsics()
+
+
+@pytest.fixture(scope='module')
+def mapped(scene):
+    """Five frames mapped with their ground-truth poses; frame 10 is held back from mapping."""
+    rend, P, intr = scene
+    cfg = load_preset('cpu')
+    cfg.points.add_pixels_uniform = 8000
+    cfg.mapping.pixels = 3000
+    dec = make_decoders()
+    m = Mapper(cfg, dec)
+    for j, i in enumerate(range(0, 25, 5)):
+        rgb, depth, _ = rend.render(P[i])
+        m.map(prepare_frame(rgb, depth, intr, cfg.points), P[i], i, iters=300 if j == 0 else 150, is_keyframe=True)
+    return cfg, m
+
+
+def frame_at(scene, cfg, i):
+    rend, P, intr = scene
+    rgb, depth, _ = rend.render(P[i])
+    return prepare_frame(rgb, depth, intr, cfg.points)
+
+
+def test_mapping_five_frames_depth_l1_under_1cm_on_held_back_pixels(scene, mapped):
+    cfg, m = mapped
+    P = scene[1]
+    f = frame_at(scene, cfg, 12)                       # never mapped
+    pix = sample_pixels(f, 3000, np.random.default_rng(7))
+    o, d = world_rays(f, P[12], pix)
+    with torch.no_grad():
+        res = render_rays(m.cloud, m.decoders, o, d, f.depth[torch.as_tensor(pix)], 2 * f.r_add[pix], cfg.render)
+    assert res.valid.float().mean() > 0.95
+    err = (res.depth - f.depth[torch.as_tensor(pix)]).abs()[res.valid]
+    assert err.mean() < 0.01, float(err.mean())
+    # a map that knows nothing renders far worse: the fresh-feature baseline
+    blank = NeuralPointCloud.from_state({**m.cloud.state(), 'f_geo': np.random.default_rng(0).normal(
+        0, 0.1, m.cloud.f_geo.shape).astype(np.float32)})
+    with torch.no_grad():
+        res0 = render_rays(blank, m.decoders, o, d, f.depth[torch.as_tensor(pix)], 2 * f.r_add[pix], cfg.render)
+    assert (res0.depth - f.depth[torch.as_tensor(pix)]).abs()[res0.valid].mean() > 2 * err.mean()
+
+
+def test_tracking_converges_from_perturbed_start(scene, mapped):
+    cfg, m = mapped
+    P = scene[1]
+    i = 12
+    f = frame_at(scene, cfg, i)
+    T0 = P[i].copy()
+    axis = np.array([1.0, 1.0, 0.0]) / np.sqrt(2)
+    T0[:3, :3] = Rotation.from_rotvec(np.deg2rad(3) * axis).as_matrix() @ T0[:3, :3]
+    T0[:3, 3] += np.array([0.03, 0.0, 0.0]) @ np.eye(3)
+    cfg.tracking.iters, cfg.tracking.pixels, cfg.tracking.pixel_sampling = 100, 1500, 'gradient'
+    r = FrameTracker(cfg).track(m.cloud, m.decoders, f, T0)
+    E = np.linalg.inv(P[i]) @ r.T_wc
+    t_err = np.linalg.norm(E[:3, 3])
+    r_err = np.degrees(np.linalg.norm(Rotation.from_matrix(E[:3, :3]).as_rotvec()))
+    assert t_err < 0.005 and r_err < 0.5, (t_err, r_err)
+
+
+def test_gradients_reach_features_and_encodings_not_frozen_decoder(scene, mapped):
+    cfg, m = mapped
+    f = frame_at(scene, cfg, 12)
+    pix = sample_pixels(f, 500, np.random.default_rng(1))
+    cloud = NeuralPointCloud.from_state(m.cloud.state())
+    cloud.f_geo.requires_grad_(True)
+    cloud.f_col.requires_grad_(True)
+    o, d = world_rays(f, scene[1][12], pix)
+    res = render_rays(cloud, m.decoders, o, d, f.depth[torch.as_tensor(pix)], 2 * f.r_add[pix], cfg.render)
+    loss = (res.depth - f.depth[torch.as_tensor(pix)]).abs().mean() + res.color.mean()
+    for p in m.decoders.parameters():
+        p.grad = None
+    loss.backward()
+    assert cloud.f_geo.grad.abs().sum() > 0 and cloud.f_col.grad.abs().sum() > 0
+    assert m.decoders.geometry.pe.B.grad.abs().sum() > 0 and m.decoders.color.pe.B.grad.abs().sum() > 0
+    frozen = m.decoders.mlp_parameters('geometry')
+    assert frozen and all(not p.requires_grad and p.grad is None for p in frozen)
+    assert all(p.requires_grad for p in m.decoders.mlp_parameters('color'))
+
+
+def test_rays_without_neighbours_are_excluded():
+    cfg = load_preset('cpu')
+    cloud = NeuralPointCloud()
+    cloud.add(np.array([[0.0, 0.0, 1.0], [0.01, 0.0, 1.0], [0.0, 0.01, 1.01]]), np.array(0.08))
+    dec = Decoders()
+    o = torch.zeros(2, 3)
+    d = torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]])    # the second ray passes 0.7 m from every point
+    res = render_rays(cloud, dec, o, d, torch.tensor([1.0, 1.0]), np.array([0.08, 0.08]), cfg.render)
+    assert res.valid.tolist() == [True, False]
+    assert res.depth[1] == 0.0                                 # empty samples have zero occupancy
+
+
+def test_dynamic_resolution_and_point_adding(scene):
+    rend, P, intr = scene
+    cfg = load_preset('cpu')
+    g = np.array([0.0, 0.05, 0.2, 0.4, 1.0])
+    r = r_add_from_gradient(g, cfg.points)
+    assert r[0] == r[1] == pytest.approx(0.08) and r[-1] == r[-2] == pytest.approx(0.02) and 0.02 < r[2] < 0.08
+    m = Mapper(cfg, make_decoders())
+    rgb, depth, _ = rend.render(P[0])
+    f = prepare_frame(rgb, depth, intr, cfg.points)
+    from loopy_mapper.mapping import add_points
+    n1 = add_points(m.cloud, f, P[0], cfg, np.random.default_rng(0))
+    assert n1 > 0 and n1 % 3 == 0
+    n2 = add_points(m.cloud, f, P[0], cfg, np.random.default_rng(1))
+    assert n2 < 0.2 * n1                                       # the same view adds few new points
+    nb = m.cloud.neighbours(m.cloud.positions[:50], 0.04)
+    assert (nb.count >= 1).all()
+
+
+def test_decoders_round_trip_as_typed_arrays(tmp_path):
+    a = Decoders(seed=3)
+    a.save(tmp_path / 'd.safetensors')
+    b = Decoders(seed=4).load(tmp_path / 'd.safetensors')
+    x, f = torch.randn(10, 3), torch.randn(10, 32)
+    assert torch.equal(a.occupancy_logit(x, f), b.occupancy_logit(x, f)) and torch.equal(a.rgb(x, f), b.rgb(x, f))
+    assert (tmp_path / 'd.safetensors').read_bytes()[8:9] == b'{'     # a JSON header, not a pickle
