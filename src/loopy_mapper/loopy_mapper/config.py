@@ -50,6 +50,7 @@ class TrackingConfig:
     lambda_t: float = 0.5
     lr_rot: float = 0.002
     lr_trans: float = 0.002
+    lr_final_factor: float = 1.0     # < 1: cosine decay of the tracking learning rate to lr * factor
     outlier_factor: float = 10.0     # pixels whose depth residual exceeds this times the median are masked
     const_velocity: bool = True
     normalize_depth: bool = True     # divide the depth residual by the rendered depth std (Eq. 3)
@@ -92,6 +93,7 @@ class SlamConfig:
         'tracking_pixels': ('tracking', 'pixels'), 'tracking_pixel_sampling': ('tracking', 'pixel_sampling'),
         'tracking_gradient_pool': ('tracking', 'gradient_pool'), 'lambda_t': ('tracking', 'lambda_t'),
         'dynamic_resolution': ('points', 'dynamic_resolution'),
+        'tracking_const_velocity': ('tracking', 'const_velocity'), 'tracking_lr': ('tracking', 'lr_rot'), 'tracking_lr_trans': ('tracking', 'lr_trans'),
     }
 
     def apply(self, params: dict) -> 'SlamConfig':

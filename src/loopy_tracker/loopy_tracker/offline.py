@@ -53,6 +53,7 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
     mapper = Mapper(cfg, decoders)
     tracker = FrameTracker(cfg)
     stamps, poses, kept = [], [], {}
+    track_log = ['frame,stamp,loss,valid_rays']
     t_track = t_map = 0.0
     n_track_iters = n_map_iters = 0
     t0 = time.monotonic()
@@ -63,8 +64,10 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
             iters = cfg.mapping.first_iters
         else:
             ts = time.monotonic()
-            T = tracker.track(mapper.cloud, decoders, pf, constant_velocity(poses[-1], poses[-2] if k > 1 else None)
-                              if cfg.tracking.const_velocity else poses[-1]).T_wc
+            res = tracker.track(mapper.cloud, decoders, pf, constant_velocity(poses[-1], poses[-2] if k > 1 else None)
+                                if cfg.tracking.const_velocity else poses[-1])
+            T = res.T_wc
+            track_log.append(f'{k},{f.stamp:.6f},{res.loss:.6f},{res.valid_rays}')
             t_track += time.monotonic() - ts
             n_track_iters += cfg.tracking.iters
             iters = cfg.mapping.iters
@@ -83,6 +86,7 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
     wall = time.monotonic() - t0
     from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
     write_tum_trajectory(out / 'trajectory.txt', stamps, poses)
+    (out / 'tracking.csv').write_text('\n'.join(track_log) + '\n')
     renders = out / 'renders'
     renders.mkdir(exist_ok=True)
     for k, pf in kept.items():

@@ -10,10 +10,12 @@
     map_every: 5
     keyframe_every: 5
     mapping_window: 6
-    tracking_iters: 20
+    tracking_iters: 40
+    tracking_lr: 0.004
+    tracking_lr_trans: 0.004
     mapping_iters: 30
     mapping_first_iters: 200
-    tracking_pixels: 800
+    tracking_pixels: 1000
     tracking_pixel_sampling: gradient
     tracking_gradient_pool: 20000
     mapping_pixels: 2000
