@@ -56,7 +56,8 @@ def test_writer_refuses_to_overwrite(tmp_path):
 
 
 def test_loopy_bag_cli_convert_info_export(tmp_path, small_sequence):
-    run_exe('loopy-bag', 'convert', str(small_sequence), str(tmp_path / 'bag'), '--compressed', '--max-frames', '10')
+    run_exe('loopy-bag', 'convert', str(small_sequence), str(tmp_path / 'bag'), '--compressed', '--color-format', 'png',
+            '--max-frames', '10')
     assert (tmp_path / 'bag' / 'gt_mesh.ply').exists()
     info = run_exe('loopy-bag', 'info', str(tmp_path / 'bag')).stdout
     assert '/camera/color/image_raw/compressed' in info and 'sensor_msgs/msg/CompressedImage' in info
@@ -64,7 +65,7 @@ def test_loopy_bag_cli_convert_info_export(tmp_path, small_sequence):
     back = open_dataset(tmp_path / 'tum')
     orig = open_dataset(small_sequence)
     assert len(back) == 10 and back.intrinsics == orig.intrinsics
-    assert np.abs(back[3].rgb.astype(int) - orig[3].rgb).mean() < 8    # jpeg q90, 4:2:0 chroma
+    np.testing.assert_array_equal(back[3].rgb, orig[3].rgb)            # png: lossless
     np.testing.assert_allclose(back[3].depth, orig[3].depth, atol=6e-4)
     bad = run_exe('loopy-bag', 'convert', str(tmp_path / 'nothing'), str(tmp_path / 'b2'), check=False)
     assert bad.returncode != 0 and 'not a TUM' in bad.stderr

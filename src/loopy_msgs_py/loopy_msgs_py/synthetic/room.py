@@ -58,7 +58,7 @@ def _random_color(rng) -> np.ndarray:
     return np.array(colorsys.hsv_to_rgb(hue, 0.35 + 0.5 * rng.random(), 0.45 + 0.5 * rng.random()))
 
 
-def build_room(seed: int = 0, size=(6.0, 5.0, 2.8), n_boxes: int = 6, n_cylinders: int = 3,
+def build_room(seed: int = 0, size=(6.0, 5.0, 2.8), n_boxes: int = 14, n_cylinders: int = 5,
                n_decals: int = 140) -> Room:
     """Deterministic room from ``seed``. Furniture stands along the walls so a central loop stays free."""
     rng = np.random.default_rng(seed)

@@ -16,7 +16,7 @@ def look_rotation(forward: np.ndarray, up=np.array([0.0, 0.0, 1.0]), roll: float
 
 
 def loop_trajectory(n_frames: int, seed: int = 0, radii=(1.4, 1.0), height: float = 1.4,
-                    outward_deg: float = 35.0) -> np.ndarray:
+                    outward_deg: float = 20.0) -> np.ndarray:
     """(n, 4, 4) camera-to-world poses along one closed loop around the room centre.
 
     The camera walks an ellipse at uneven speed, bobbing in height, looking ahead and outward at the walls
