@@ -1,5 +1,4 @@
 """Bag player and recorder as real processes over real DDS (Fast DDS with the Loopy profile)."""
-import os
 import subprocess
 import sys
 import threading
@@ -8,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import VENV_BIN, next_domain_id
+from conftest import VENV_BIN
 from loopy_msgs_py import topics
 from loopy_msgs_py.bags.bag_io import bag_topics, iter_bag, read_bag_frames, write_dataset_bag
 from loopy_msgs_py.conversions.image import image_to_depth, image_to_rgb
@@ -24,15 +23,6 @@ def stop(proc, timeout=30):
     proc.send_signal(2)
     out, _ = proc.communicate(timeout=timeout)
     return out
-
-
-def wait_for_subscription(proc_env_node, topic, timeout=20):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if proc_env_node.count_subscribers(topic) > 0:
-            return True
-        time.sleep(0.05)
-    return False
 
 
 @pytest.fixture
@@ -142,7 +132,7 @@ def test_large_best_effort_messages_arrive_between_processes(tmp_path, ros_env, 
     from sensor_msgs.msg import PointCloud2
     got = []
     rclpy_node.create_subscription(PointCloud2, '/big', lambda m: got.append(len(m.data)), topics.sensor_qos(10))
-    script = f'''
+    script = '''
 import sys, time, numpy as np
 sys.argv = ['big']
 from loopy_msgs_py.process_env import apply_ros_environment
@@ -153,7 +143,7 @@ from loopy_msgs_py.conversions.pointcloud import xyz_rgb_to_cloud
 rclpy.init()
 n = rclpy.create_node('big_pub')
 pub = n.create_publisher(__import__('sensor_msgs.msg', fromlist=['PointCloud2']).PointCloud2, '/big', topics.sensor_qos(10))
-msg = xyz_rgb_to_cloud(np.zeros((50_000, 3), np.float32), extra={{'f': np.zeros((50_000, 13), np.float32)}})
+msg = xyz_rgb_to_cloud(np.zeros((50_000, 3), np.float32), extra={'f': np.zeros((50_000, 13), np.float32)})
 t0 = time.monotonic()
 while pub.get_subscription_count() == 0 and time.monotonic() - t0 < 20:
     time.sleep(0.05)

@@ -4,8 +4,6 @@ import signal
 import subprocess
 import time
 
-import pytest
-
 from conftest import VENV_BIN, run_exe
 from loopy_msgs_py import topics
 from loopy_msgs_py.bags.bag_io import bag_topics

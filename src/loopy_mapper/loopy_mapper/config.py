@@ -50,7 +50,6 @@ class TrackingConfig:
     lambda_t: float = 0.5
     lr_rot: float = 0.002
     lr_trans: float = 0.002
-    lr_final_factor: float = 1.0     # < 1: cosine decay of the tracking learning rate to lr * factor
     outlier_factor: float = 10.0     # pixels whose depth residual exceeds this times the median are masked
     const_velocity: bool = True
     normalize_depth: bool = True     # divide the depth residual by the rendered depth std (Eq. 3)

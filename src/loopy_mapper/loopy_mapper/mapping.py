@@ -138,7 +138,6 @@ class Mapper:
                                                cfg.seed)
         self.keyframes: list[Keyframe] = []
         self.rng = np.random.default_rng(cfg.seed)
-        self.last_loss = float('nan')
 
     def map(self, frame: PreparedFrame, T_wc: np.ndarray, index: int, iters: int | None = None,
             add: bool = True, is_keyframe: bool = False) -> dict:
@@ -191,5 +190,4 @@ class Mapper:
         with torch.no_grad():
             self.cloud.f_geo[gi] = f_geo.detach()
             self.cloud.f_col[gi] = f_col.detach()
-        self.last_loss = loss_val
         return loss_val

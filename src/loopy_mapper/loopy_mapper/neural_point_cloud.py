@@ -85,15 +85,6 @@ class NeuralPointCloud:
         w = w / w.sum(1, keepdim=True).clamp(min=1e-12)
         return (w[..., None] * features[safe]).sum(1)
 
-    def in_frustum(self, T_wc: np.ndarray, K: np.ndarray, width: int, height: int, max_depth: float) -> np.ndarray:
-        T_cw = np.linalg.inv(T_wc)
-        pc = self.positions @ T_cw[:3, :3].T + T_cw[:3, 3]
-        z = pc[:, 2]
-        with np.errstate(divide='ignore', invalid='ignore'):
-            u = K[0, 0] * pc[:, 0] / z + K[0, 2]
-            v = K[1, 1] * pc[:, 1] / z + K[1, 2]
-        return (z > 0.05) & (z < max_depth) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
-
     def state(self) -> dict[str, np.ndarray]:
         """Plain typed arrays (for safetensors / npz and PointCloud2), never pickles."""
         return {'positions': self.positions, 'r_query': self.r_query,

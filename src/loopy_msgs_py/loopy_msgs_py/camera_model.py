@@ -22,13 +22,6 @@ class Intrinsics:
     def K(self) -> np.ndarray:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
-    def scaled(self, factor: float) -> 'Intrinsics':
-        """Intrinsics of the image resized by ``factor`` (pixel-centre convention)."""
-        return Intrinsics(int(round(self.width * factor)), int(round(self.height * factor)),
-                          self.fx * factor, self.fy * factor,
-                          (self.cx + 0.5) * factor - 0.5, (self.cy + 0.5) * factor - 0.5,
-                          self.distortion, self.distortion_model)
-
     def to_dict(self) -> dict:
         return {'width': self.width, 'height': self.height, 'fx': self.fx, 'fy': self.fy,
                 'cx': self.cx, 'cy': self.cy, 'distortion': list(self.distortion),

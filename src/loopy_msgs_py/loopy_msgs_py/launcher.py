@@ -105,7 +105,7 @@ def run(a) -> int:
     t0 = time.monotonic()
     rc = 0
     try:
-        recorder = group.start('recorder', [find_executable('bag_recorder_node'), '--ros-args',
+        group.start('recorder', [find_executable('bag_recorder_node'), '--ros-args',
                                             '-p', f'output:={out / "output.mcap"}',
                                             '-p', f'exclude:={json.dumps(CAMERA_TOPICS)}'])
         nodes = []

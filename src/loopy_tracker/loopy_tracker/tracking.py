@@ -59,12 +59,6 @@ class FrameTracker:
                          requires_grad=True)
         t = torch.tensor(init_T_wc[:3, 3], dtype=torch.float32, device=dev, requires_grad=True)
         opt = torch.optim.Adam([{'params': [q], 'lr': tc.lr_rot}, {'params': [t], 'lr': tc.lr_trans}])
-        # cosine decay to lr * lr_final_factor: large first steps, fine last ones
-        sched = None
-        if tc.lr_final_factor < 1.0:
-            f = tc.lr_final_factor
-            sched = torch.optim.lr_scheduler.LambdaLR(
-                opt, lambda i: f + (1 - f) * 0.5 * (1 + np.cos(np.pi * i / max(iters, 1))))
         best = (float('inf'), init_T_wc.copy(), 0)
         for it in range(max(iters, 1)):
             R = quat_to_matrix(q)
@@ -90,6 +84,4 @@ class FrameTracker:
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            if sched is not None:
-                sched.step()
         return TrackingResult(best[1], best[0], iters, best[2])
