@@ -21,9 +21,13 @@ W, H = 160, 120
 
 @pytest.fixture(scope='module')
 def scene():
+    """A room and path whose frames 0-24 see 3-D structure along every axis (6 boxes, 3 cylinders, camera
+    35 deg outwards). With the bundled bag's settings frame 12 faces a flat wall, where translation along
+    the wall is constrained by colour alone and tracking from 3 cm ends about 34 mm off (issue 3 notes)."""
     torch.manual_seed(0)
     spec = SequenceSpec(width=W, height=H)
-    return RoomRenderer(build_room(0), spec.intrinsics()), loop_trajectory(300), spec.intrinsics()
+    return (RoomRenderer(build_room(0, n_boxes=6, n_cylinders=3), spec.intrinsics()),
+            loop_trajectory(300, outward_deg=35.0), spec.intrinsics())
 
 
 @pytest.fixture(scope='module')
