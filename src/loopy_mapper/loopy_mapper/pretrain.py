@@ -31,8 +31,9 @@ from .rendering import decode_and_composite
 def scene_pool(seed: int, views: int, cfg: SlamConfig, rng, width=160, height=120):
     spec = SequenceSpec(width=width, height=height, seed=seed)
     intr = spec.intrinsics()
-    renderer = RoomRenderer(build_room(seed), intr)
-    poses = loop_trajectory(120, seed=seed)[:: 120 // views][:views]
+    # Scene settings fixed here (not the generator's current defaults) so the shipped weights stay reproducible.
+    renderer = RoomRenderer(build_room(seed, n_boxes=6, n_cylinders=3), intr)
+    poses = loop_trajectory(120, seed=seed, outward_deg=35.0)[:: 120 // views][:views]
     cloud = NeuralPointCloud(cfg.points.feature_dim, 'cpu', cfg.points.feature_init_std, seed)
     kfs = []
     for i, T in enumerate(poses):
