@@ -84,7 +84,8 @@ def main(argv=None) -> int:
     ap.add_argument('--iters', type=int, default=1500)
     ap.add_argument('--seed', type=int, default=0)
     a = ap.parse_args(argv)
-    torch.set_num_threads(max(1, torch.get_num_threads()))
+    # One thread: multi-threaded float reductions differ run to run, and 1500 Adam steps amplify that.
+    torch.set_num_threads(1)
     print(pretrain(Path(a.out), tuple(a.seeds), a.views, a.iters, a.seed))
     return 0
 
