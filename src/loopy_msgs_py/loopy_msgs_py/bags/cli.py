@@ -8,9 +8,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import yaml
-from scipy.spatial.transform import Rotation
 
 from ..datasets import open_dataset
+from ..evaluation.trajectory_metrics import write_tum_trajectory
 from .bag_io import bag_topics, read_bag_frames, write_dataset_bag
 
 
@@ -45,20 +45,18 @@ def cmd_export(a) -> int:
     out = Path(a.out)
     (out / 'rgb').mkdir(parents=True, exist_ok=True)
     (out / 'depth').mkdir(parents=True, exist_ok=True)
-    rgb_l, dep_l, gt_l = [], [], []
+    rgb_l, dep_l = [], []
     for f in frames:
         name = f'{f.stamp:.6f}.png'
         cv2.imwrite(str(out / 'rgb' / name), f.rgb[..., ::-1])
         cv2.imwrite(str(out / 'depth' / name), np.clip(np.rint(f.depth * 5000), 0, 65535).astype(np.uint16))
         rgb_l.append(f'{f.stamp:.6f} rgb/{name}')
         dep_l.append(f'{f.stamp:.6f} depth/{name}')
-        if f.gt_pose is not None:
-            q = Rotation.from_matrix(f.gt_pose[:3, :3]).as_quat()
-            gt_l.append(f'{f.stamp:.6f} ' + ' '.join(f'{v:.9f}' for v in (*f.gt_pose[:3, 3], *q)))
     (out / 'rgb.txt').write_text('\n'.join(rgb_l) + '\n')
     (out / 'depth.txt').write_text('\n'.join(dep_l) + '\n')
-    if gt_l:
-        (out / 'groundtruth.txt').write_text('\n'.join(gt_l) + '\n')
+    with_gt = [f for f in frames if f.gt_pose is not None]
+    if with_gt:
+        write_tum_trajectory(out / 'groundtruth.txt', [f.stamp for f in with_gt], [f.gt_pose for f in with_gt])
     if intr is not None:
         (out / 'intrinsics.yaml').write_text(yaml.safe_dump(intr.to_dict(), sort_keys=False))
     print(f'{len(frames)} frames -> {out}')

@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import open3d as o3d
 import yaml
-from scipy.spatial.transform import Rotation
 
 from ..camera_model import Intrinsics
+from ..evaluation.trajectory_metrics import write_tum_trajectory
 from .noise import kinect_depth_noise
 from .renderer import RoomRenderer
 from .room import build_room
@@ -43,7 +43,7 @@ def generate_sequence(out: str | Path, spec: SequenceSpec = SequenceSpec(), prog
     renderer = RoomRenderer(room, intr)
     poses = loop_trajectory(spec.frames, seed=spec.seed)
     rng = np.random.default_rng(spec.seed + 12345)
-    rgb_lines, depth_lines, gt_lines = [], [], []
+    rgb_lines, depth_lines, stamps = [], [], []
     for i, T in enumerate(poses):
         stamp = START_STAMP + i / spec.fps
         rgb, depth, cos_inc = renderer.render(T)
@@ -54,14 +54,13 @@ def generate_sequence(out: str | Path, spec: SequenceSpec = SequenceSpec(), prog
         cv2.imwrite(str(out / 'depth' / name), np.clip(np.rint(depth * 5000.0), 0, 65535).astype(np.uint16))
         rgb_lines.append(f'{stamp:.6f} rgb/{name}')
         depth_lines.append(f'{stamp:.6f} depth/{name}')
-        q = Rotation.from_matrix(T[:3, :3]).as_quat()
-        gt_lines.append(f'{stamp:.6f} ' + ' '.join(f'{v:.9f}' for v in (*T[:3, 3], *q)))
+        stamps.append(stamp)
         if progress:
             progress(i + 1, spec.frames)
     header = '# synthetic Loopy room, seed {}\n# timestamp {}\n'
     (out / 'rgb.txt').write_text(header.format(spec.seed, 'filename') + '\n'.join(rgb_lines) + '\n')
     (out / 'depth.txt').write_text(header.format(spec.seed, 'filename') + '\n'.join(depth_lines) + '\n')
-    (out / 'groundtruth.txt').write_text(header.format(spec.seed, 'tx ty tz qx qy qz qw') + '\n'.join(gt_lines) + '\n')
+    write_tum_trajectory(out / 'groundtruth.txt', stamps, poses)
     (out / 'intrinsics.yaml').write_text(yaml.safe_dump(intr.to_dict(), sort_keys=False))
     (out / 'scene.yaml').write_text(yaml.safe_dump({'generator': 'loopy_msgs_py.synthetic', **asdict(spec)},
                                                    sort_keys=False))
