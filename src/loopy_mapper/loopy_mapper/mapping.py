@@ -13,7 +13,7 @@ import torch
 from .config import SlamConfig
 from .decoders import Decoders
 from .frame import PreparedFrame, sample_pixels
-from .neural_point_cloud import NeuralPointCloud
+from .neural_point_cloud import NeuralPointCloud, inverse_square_weights
 from .rendering import decode_and_composite, sample_depths
 
 
@@ -115,8 +115,7 @@ class RayPool:
         lookup[used] = torch.arange(len(used))
         self.local = torch.where(idx >= 0, lookup[idx.clamp(min=0)], torch.zeros_like(idx))
         pos = torch.from_numpy(cloud.positions)[idx.clamp(min=0)]
-        w = 1.0 / ((pos - self.x.reshape(-1, 1, 3).cpu()).pow(2).sum(-1) + 1e-6) * (idx >= 0)
-        self.weights = (w / w.sum(1, keepdim=True).clamp(min=1e-12)).to(self.x.device)
+        self.weights = inverse_square_weights(pos, self.x.reshape(-1, 3).cpu(), idx >= 0).to(self.x.device)
         self.local = self.local.to(self.x.device)
         self.ray_valid = self.sample_valid.sum(1) >= rc.min_valid_samples
 

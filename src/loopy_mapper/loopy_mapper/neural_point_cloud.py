@@ -23,6 +23,13 @@ class Neighbours:
         return self.count >= min_neighbors
 
 
+def inverse_square_weights(neighbour_pos: torch.Tensor, x: torch.Tensor, present: torch.Tensor,
+                           eps: float = 1e-6) -> torch.Tensor:
+    """Point-SLAM's interpolation weights 1/d^2 over the present neighbours, normalised per query."""
+    w = 1.0 / ((neighbour_pos - x[:, None, :]).pow(2).sum(-1) + eps) * present
+    return w / w.sum(1, keepdim=True).clamp(min=1e-12)
+
+
 class NeuralPointCloud:
     def __init__(self, feature_dim: int = 32, device: str = 'cpu', init_std: float = 0.1, seed: int = 0):
         self.device = torch.device(device)
@@ -75,14 +82,12 @@ class NeuralPointCloud:
         idx = np.where(inside, idx, -1)
         return Neighbours(torch.from_numpy(idx).long(), torch.from_numpy(inside.sum(1)).long())
 
-    def interpolate(self, x: torch.Tensor, nb: Neighbours, features: torch.Tensor, eps: float = 1e-6):
+    def interpolate(self, x: torch.Tensor, nb: Neighbours, features: torch.Tensor):
         """Inverse-squared-distance weighted features at x (Q,3); differentiable in x and in ``features``."""
         idx = nb.index.to(x.device)
         safe = idx.clamp(min=0)
         pts = torch.from_numpy(self.positions).to(x.device)[safe]          # (Q, K, 3)
-        w = 1.0 / ((pts - x[:, None, :]).pow(2).sum(-1) + eps)
-        w = w * (idx >= 0)
-        w = w / w.sum(1, keepdim=True).clamp(min=1e-12)
+        w = inverse_square_weights(pts, x, idx >= 0)
         return (w[..., None] * features[safe]).sum(1)
 
     def state(self) -> dict[str, np.ndarray]:
