@@ -20,6 +20,7 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
+            'mapper_node = loopy_mapper.mapper_node:main',
             'loopy-pretrain-decoder = loopy_mapper.pretrain:main',
         ],
     },

@@ -20,6 +20,7 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
+            'tracker_node = loopy_tracker.tracker_node:main',
             'loopy-offline = loopy_tracker.offline:main',
         ],
     },

@@ -51,7 +51,7 @@ class TrackingConfig:
     lr_rot: float = 0.002
     lr_trans: float = 0.002
     outlier_factor: float = 10.0     # pixels whose depth residual exceeds this times the median are masked
-    const_velocity: bool = True
+    init: str = 'constant_velocity'  # initial guess: constant_velocity (paper), odometry, previous
     normalize_depth: bool = True     # divide the depth residual by the rendered depth std (Eq. 3)
     variance_floor: float = 1e-4     # m^2 added to the rendered variance, which is held constant (see deviations)
 
@@ -92,7 +92,7 @@ class SlamConfig:
         'tracking_pixels': ('tracking', 'pixels'), 'tracking_pixel_sampling': ('tracking', 'pixel_sampling'),
         'tracking_gradient_pool': ('tracking', 'gradient_pool'), 'lambda_t': ('tracking', 'lambda_t'),
         'dynamic_resolution': ('points', 'dynamic_resolution'),
-        'tracking_const_velocity': ('tracking', 'const_velocity'), 'tracking_lr': ('tracking', 'lr_rot'), 'tracking_lr_trans': ('tracking', 'lr_trans'),
+        'tracking_init': ('tracking', 'init'), 'tracking_lr': ('tracking', 'lr_rot'), 'tracking_lr_trans': ('tracking', 'lr_trans'),
     }
 
     def apply(self, params: dict) -> 'SlamConfig':

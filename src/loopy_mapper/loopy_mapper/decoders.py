@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
@@ -77,6 +78,19 @@ class Decoders(nn.Module):
     def mlp_parameters(self, which: str) -> list[nn.Parameter]:
         mlp = self.geometry if which == 'geometry' else self.color
         return [p for n, p in mlp.named_parameters() if not n.startswith('pe.')]
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every tensor as a float32 array (for safetensors files and the wire)."""
+        return {k: v.detach().cpu().numpy().astype(np.float32) for k, v in self.state_dict().items()}
+
+    def load_arrays(self, arrays: dict[str, np.ndarray]) -> 'Decoders':
+        state = self.state_dict()
+        if set(arrays) != set(state) or any(tuple(arrays[k].shape) != tuple(state[k].shape) for k in state):
+            raise ValueError('decoder tensors do not match this architecture')
+        with torch.no_grad():
+            for k, v in state.items():
+                v.copy_(torch.as_tensor(arrays[k]))
+        return self
 
     def save(self, path: str | Path) -> None:
         save_file({k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}, str(path))

@@ -87,3 +87,17 @@ def render_frame(cloud: NeuralPointCloud, decoders: Decoders, frame, T_wc: np.nd
         depth = torch.cat(out_d).reshape(h, w).cpu().numpy()
         color = (torch.cat(out_c).clamp(0, 1).reshape(h, w, 3).cpu().numpy() * 255 + 0.5).astype(np.uint8)
         return depth, color, torch.cat(out_v).reshape(h, w).cpu().numpy()
+
+
+def point_colors(cloud: NeuralPointCloud, decoders: Decoders, chunk: int = 50000) -> np.ndarray:
+    """(N, 3) uint8: the colour decoder at each point's own position (its neighbours' interpolated colour
+    feature), for publishing the cloud to other software."""
+    out = []
+    with torch.no_grad():
+        for s in range(0, len(cloud), chunk):
+            x = cloud.positions[s:s + chunk]
+            nb = cloud.neighbours(x, cloud.r_query[s:s + chunk])
+            xt = torch.from_numpy(x).to(cloud.device)
+            out.append(decoders.rgb(xt, cloud.interpolate(xt, nb, cloud.f_col)).clamp(0, 1).cpu().numpy())
+    rgb = np.concatenate(out) if out else np.zeros((0, 3), np.float32)
+    return (rgb * 255 + 0.5).astype(np.uint8)

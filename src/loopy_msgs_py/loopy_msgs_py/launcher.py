@@ -110,11 +110,16 @@ def run(a) -> int:
                                             '-p', f'exclude:={json.dumps(CAMERA_TOPICS)}'])
         nodes = []
         for pkg, exe, role, path in present:
-            extra = ['-p', f'output_dir:={out}']
+            # the player publishes reliably: the nodes' inputs match it, so a replay loses no frame
+            extra = ['-p', f'output_dir:={out}', '-p', 'input_qos:=reliable']
+            if exe == 'tracker_node':
+                extra += ['-p', f'lockstep:={str(lockstep).lower()}']
             nodes.append(group.start(exe, [path, *ros_args, *extra]))
         waits = [f'{topics.GROUND_TRUTH_POSE}=1']
+        if present:
+            waits += [f'{topics.COLOR_IMAGE}={len(present)}']
         if has_tracker:
-            waits += [f'{topics.COLOR_IMAGE}=1', f'{topics.POSE}=1']
+            waits += [f'{topics.POSE}=1']
         player = group.start('player', [find_executable('bag_player_node'), '--ros-args',
                                         '-p', f'bag:={bag}', '-p', f'rate:={a.rate or 0.0}',
                                         '-p', f'lockstep:={str(lockstep).lower()}',

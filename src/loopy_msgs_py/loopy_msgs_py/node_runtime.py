@@ -60,3 +60,16 @@ def run_node(make_node: Callable[[], object], args=None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return rc
+
+
+def parameters_dict(node) -> dict:
+    """Every parameter the node holds (declared, or from a params file / ``-p``), by name."""
+    return {name: p.value for name, p in node.get_parameters_by_prefix('').items()}
+
+
+def declare(node, name: str, default):
+    """The parameter's value, declaring it with ``default`` unless a params file / ``-p`` already did
+    (nodes that take whole preset files declare their overrides automatically)."""
+    if not node.has_parameter(name):
+        node.declare_parameter(name, default)
+    return node.get_parameter(name).value

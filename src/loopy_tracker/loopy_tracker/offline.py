@@ -22,7 +22,8 @@ from loopy_mapper.frame import prepare_frame
 from loopy_mapper.mapping import Mapper
 from loopy_mapper.rendering import render_frame
 
-from .tracking import FrameTracker, constant_velocity
+from .motion_prior import MotionPrior
+from .tracking import FrameTracker
 
 
 def open_frames(path: str, max_frames: int = 0):
@@ -52,6 +53,7 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
     decoders = make_decoders(cfg.points.feature_dim, cfg.seed, device)
     mapper = Mapper(cfg, decoders)
     tracker = FrameTracker(cfg)
+    prior = MotionPrior(cfg.tracking.init)
     stamps, poses, kept = [], [], {}
     track_log = ['frame,stamp,loss,valid_rays']
     t_track = t_map = 0.0
@@ -59,13 +61,13 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
     t0 = time.monotonic()
     for k, f in enumerate(open_frames(source, max_frames)):
         pf = prepare_frame(f.rgb, f.depth, f.intrinsics, cfg.points, device)
+        guess = prior.guess(f.rgb, f.depth, f.intrinsics, poses)
         if k == 0:
             T = np.eye(4) if start_pose is None else start_pose
             iters = cfg.mapping.first_iters
         else:
             ts = time.monotonic()
-            res = tracker.track(mapper.cloud, decoders, pf, constant_velocity(poses[-1], poses[-2] if k > 1 else None)
-                                if cfg.tracking.const_velocity else poses[-1])
+            res = tracker.track(mapper.cloud, decoders, pf, guess)
             T = res.T_wc
             track_log.append(f'{k},{f.stamp:.6f},{res.loss:.6f},{res.valid_rays}')
             t_track += time.monotonic() - ts
@@ -98,6 +100,7 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
     metrics = {'frames': n, 'wall_s': wall, 's_per_frame': wall / max(n, 1), 'points': len(mapper.cloud),
                'track_ms_per_iter': 1e3 * t_track / max(n_track_iters, 1),
                'map_ms_per_iter': 1e3 * t_map / max(n_map_iters, 1),
+               'odometry_failures': prior.odometry_failures,
                'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 'preset': preset,
                'device': device}
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')

@@ -1,7 +1,7 @@
 """Frame-to-model tracking (Eq. 3): the camera pose that re-renders the observed depth and colour.
 
-The pose is a quaternion and a translation (camera-to-world), optimised with Adam from a constant-velocity
-guess; the loss is sum |D - D^| / sqrt(S^_D) + lambda_t |I - I^| over a fixed set of pixels, with pixels
+The pose is a quaternion and a translation (camera-to-world), optimised with Adam from an initial guess
+(motion_prior); the loss is sum |D - D^| / sqrt(S^_D) + lambda_t |I - I^| over a fixed set of pixels, with pixels
 whose depth residual is far above the median masked as outliers; the lowest-loss pose is kept.
 """
 from __future__ import annotations
@@ -26,11 +26,6 @@ def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
         torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)]),
         torch.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)]),
         torch.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)])])
-
-
-def constant_velocity(prev: np.ndarray, prev2: np.ndarray | None) -> np.ndarray:
-    """T_k guess = T_{k-1} (T_{k-2}^-1 T_{k-1})."""
-    return prev if prev2 is None else prev @ (np.linalg.inv(prev2) @ prev)
 
 
 @dataclass

@@ -10,6 +10,7 @@
     map_every: 5
     keyframe_every: 5
     mapping_window: 6
+    tracking_init: odometry
     tracking_iters: 40
     tracking_lr: 0.004
     tracking_lr_trans: 0.004

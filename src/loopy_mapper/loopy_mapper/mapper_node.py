@@ -1,0 +1,150 @@
+"""mapper_node: grows and optimises the neural point cloud submaps from tracked frames.
+
+Subscribes: colour, depth, camera_info (synchronised), /loopy/pose (the tracker's poses, joined by stamp) and
+/loopy/keyframes (global keyframes: each starts a submap). After each mapping step it publishes the active
+submap model for the tracker (/loopy/active_submap/model as PointCloud2 with multi-count feature fields,
+/loopy/active_submap/decoders as Float32MultiArray; latched), the active submap's coloured cloud
+(/loopy/submaps/cloud, frame submap_<id>) and the assembled map (/loopy/map, frame map, latched).
+On shutdown it saves the submaps and decoders (safetensors) and map.ply under output_dir/mapper.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import torch
+from geometry_msgs.msg import PoseStamped
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import Float32MultiArray
+
+from loopy_msgs_py import topics
+from loopy_msgs_py.conversions.model import cloud_state_to_msg, tensors_to_multiarray
+from loopy_msgs_py.conversions.pointcloud import xyz_rgb_to_cloud
+from loopy_msgs_py.conversions.pose import ns_to_stamp, pose_stamped_to_matrix, stamp_to_ns
+from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node
+from loopy_msgs_py.rgbd_input import RGBDInput
+
+from .config import load_preset
+from .mapping_session import MappingSession
+
+
+class MapperNode(Node):
+    def __init__(self):
+        super().__init__('mapper', allow_undeclared_parameters=True,
+                         automatically_declare_parameters_from_overrides=True)
+        d = lambda name, default: declare(self, name, default)  # noqa: E731
+        device = d('device', 'cuda' if torch.cuda.is_available() else 'cpu')
+        torch.set_num_threads(max(int(d('threads', 1)), 1))
+        self.output_dir = d('output_dir', '')
+        self.map_frame = d('map_frame', topics.MAP_FRAME)
+        self.max_pending = int(d('max_pending_frames', 300))
+        params = parameters_dict(self)
+        cfg = load_preset(str(params.get('preset', 'cpu')), params)
+        cfg.device = device
+        self.session = MappingSession(cfg)
+        self.images: dict[int, tuple] = {}        # stamp -> (rgb, depth, intrinsics), waiting for a pose
+        self.poses: dict[int, np.ndarray] = {}     # stamp -> T_wc in map
+        self.keyframes: set[int] = set()
+        self.seen_ready: set[int] = set()
+        self.last_done = -1
+        self.t_map = 0.0
+        latched = topics.latched_qos()
+        self.model_pub = self.create_publisher(PointCloud2, topics.ACTIVE_SUBMAP_MODEL, latched)
+        self.dec_pub = self.create_publisher(Float32MultiArray, topics.ACTIVE_SUBMAP_DECODERS, latched)
+        self.submap_pub = self.create_publisher(PointCloud2, topics.SUBMAP_CLOUDS, latched)
+        self.map_pub = self.create_publisher(PointCloud2, topics.MAP_CLOUD, latched)
+        # keyframes first: when both are waiting, the executor serves subscriptions in creation order
+        self.create_subscription(PoseStamped, topics.KEYFRAMES, self._on_keyframe, topics.bag_qos())
+        self.create_subscription(PoseStamped, topics.POSE, self._on_pose, topics.bag_qos())
+        self.input = RGBDInput(self, self._on_frame, hold=self.max_pending)
+        self.get_logger().info(f'mapping on {device}, preset {cfg.preset}: every {cfg.mapping.every} frames, '
+                               f'{cfg.mapping.iters} iterations x {cfg.mapping.pixels} pixels, window '
+                               f'{cfg.mapping.window}')
+
+    def _on_frame(self, stamp_ns, rgb, depth, intr) -> None:
+        self.images[stamp_ns] = (rgb, depth, intr)
+        while len(self.images) > self.max_pending:
+            old = min(self.images)
+            del self.images[old]
+            self.get_logger().error(f'frame {old} never got a pose: dropped (more than {self.max_pending} waiting)')
+
+    def _on_pose(self, msg: PoseStamped) -> None:
+        try:
+            self.poses[stamp_to_ns(msg.header.stamp)] = pose_stamped_to_matrix(msg)
+        except ValueError as exc:
+            self.get_logger().error(f'pose rejected: {exc}')
+
+    def _on_keyframe(self, msg: PoseStamped) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        if stamp <= self.last_done:
+            self.get_logger().error(f'global keyframe {stamp} arrived after its frame was mapped: the submap '
+                                    'starts at the next frame instead')
+            stamp = self.last_done + 1
+        self.keyframes.add(stamp)
+
+    def run(self, spin_once) -> None:
+        while True:
+            spin_once(0.02)
+            ready = sorted(set(self.images) & set(self.poses))
+            if not ready:
+                continue
+            stamp = ready[0]
+            if stamp not in self.seen_ready:       # one more spin, so a keyframe sent just before is in
+                self.seen_ready.add(stamp)
+                continue
+            self._process(stamp)
+
+    def _process(self, stamp: int) -> None:
+        rgb, depth, intr = self.images.pop(stamp)
+        T_map = self.poses.pop(stamp)
+        self.seen_ready.discard(stamp)
+        new_submap = any(k <= stamp for k in self.keyframes)
+        self.keyframes = {k for k in self.keyframes if k > stamp}
+        active = self.session.submaps.active
+        T_local = np.linalg.inv(active.correction) @ T_map if active is not None else T_map
+        t0 = time.monotonic()
+        info = self.session.add_frame(stamp, rgb, depth, intr, T_local, new_submap)
+        self.last_done = stamp
+        if info is None:
+            return
+        self._publish_model(stamp)
+        self.t_map += time.monotonic() - t0
+        if self.session.mapped % 10 == 1:
+            self.get_logger().info(f'frame {self.session.frames - 1}: submap {info["submap"]}, {info["points"]} '
+                                   f'points (+{info["points_added"]}), loss {info["loss"]:.4f}, '
+                                   f'{self.t_map / self.session.mapped:.2f} s/mapping')
+
+    def _publish_model(self, stamp_ns: int) -> None:
+        sub = self.session.submaps.active
+        stamp = ns_to_stamp(stamp_ns)
+        frame = topics.submap_frame(sub.id)
+        self.model_pub.publish(cloud_state_to_msg(sub.cloud.state(), frame, stamp))
+        self.dec_pub.publish(tensors_to_multiarray(self.session.decoders.arrays(), stamp_ns, frame))
+        colors = self.session.submap_colors(sub)
+        self.submap_pub.publish(xyz_rgb_to_cloud(sub.cloud.positions, colors, frame, stamp))
+        xyz, rgb = self.session.map_cloud(colors)
+        self.map_pub.publish(xyz_rgb_to_cloud(xyz, rgb, self.map_frame, stamp))
+
+    def finish(self) -> None:
+        s = self.session
+        self.get_logger().info(f'{s.frames} frames received, {s.mapped} mapped, {len(s.submaps.submaps)} submaps, '
+                               f'{len(self.images)} frames without a pose, {self.input.rejected} rejected')
+        if not self.output_dir or not s.submaps.submaps:
+            return
+        out = s.save(Path(self.output_dir) / 'mapper')
+        xyz, rgb = s.map_cloud()
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.astype(np.float64)))
+        pcd.colors = o3d.utility.Vector3dVector(rgb.astype(np.float64) / 255.0)
+        o3d.io.write_point_cloud(str(out / 'map.ply'), pcd)
+        self.get_logger().info(f'submaps, decoders and map.ply ({len(xyz)} points) saved to {out}')
+
+
+def main(args=None) -> int:
+    return run_node(MapperNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,94 @@
+"""The mapper's state over a stream: the submaps, the mapping schedule, and what it publishes and saves.
+
+ROS-free: the node hands it tracked frames (images + pose in the active submap's frame + whether the frame
+is a global keyframe) in stamp order; it maps the scheduled ones into the active submap.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.numpy import save_file
+
+from loopy_msgs_py.camera_model import Intrinsics
+
+from .config import SlamConfig
+from .decoders import make_decoders
+from .frame import prepare_frame
+from .rendering import point_colors
+from .submap import MappingSchedule, Submap, SubmapSet
+
+
+class MappingSession:
+    def __init__(self, cfg: SlamConfig):
+        self.cfg = cfg
+        torch.manual_seed(cfg.seed)
+        self.decoders = make_decoders(cfg.points.feature_dim, cfg.seed, cfg.device)
+        self.submaps = SubmapSet(cfg, self.decoders)
+        self.schedule = MappingSchedule(cfg.mapping.every)
+        self.frames = 0
+        self.mapped = 0
+        self._colors: dict[int, np.ndarray] = {}      # colours of completed submaps (they no longer change)
+
+    def add_frame(self, stamp_ns: int, rgb: np.ndarray, depth: np.ndarray, intr: Intrinsics, T_local: np.ndarray,
+                  new_submap: bool) -> dict | None:
+        """Map the frame if the schedule says so; returns the mapping info, or None when not mapped."""
+        index = self.frames
+        self.frames += 1
+        if self.submaps.active is None:
+            new_submap = True                      # the first frame always starts submap 0
+        mapping = self.schedule.step(new_submap)
+        active = self.submaps.active
+        if active is not None:
+            active.frames.append((stamp_ns, T_local.copy()))
+        if not mapping:
+            return None
+        pf = prepare_frame(rgb, depth, intr, self.cfg.points, self.cfg.device)
+        if new_submap:
+            if active is not None:
+                self._colors[active.id] = point_colors(active.cloud, self.decoders)
+            active = self.submaps.start(pf, T_local, index, stamp_ns * 1e-9)
+            active.frames.append((stamp_ns, T_local.copy()))
+        iters = self.cfg.mapping.first_iters if self.mapped == 0 else self.cfg.mapping.iters
+        with torch.enable_grad():
+            info = active.mapper.map(pf, T_local, index, iters=iters,
+                                     is_keyframe=new_submap or index % self.cfg.mapping.keyframe_every == 0)
+        self.mapped += 1
+        info.update(submap=active.id, inherited=len(active.inherited), iters=iters)
+        return info
+
+    def submap_colors(self, sub: Submap) -> np.ndarray:
+        if sub is not self.submaps.active and sub.id in self._colors:
+            return self._colors[sub.id]
+        return point_colors(sub.cloud, self.decoders)
+
+    def map_cloud(self, active_colors: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """All submaps' points in ``map`` (through their corrections) and their colours (the active
+        submap's may be passed in when the caller already decoded them)."""
+        subs = self.submaps.submaps
+        if not subs:
+            return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
+        colors = [active_colors if s is self.submaps.active and active_colors is not None else self.submap_colors(s)
+                  for s in subs]
+        return np.concatenate([s.points_in_map() for s in subs]), np.concatenate(colors)
+
+    def save(self, out: Path) -> Path:
+        """Every submap and the decoders as safetensors (plain typed arrays), plus an index."""
+        out.mkdir(parents=True, exist_ok=True)
+        self.decoders.save(out / 'decoders.safetensors')
+        index = []
+        for s in self.submaps.submaps:
+            state = s.cloud.state()
+            state.update(keyframe_T_wc=s.keyframe_T_wc.astype(np.float64), correction=s.correction.astype(np.float64),
+                         inherited=s.inherited.astype(np.int64),
+                         frame_stamps_ns=np.array([f[0] for f in s.frames], np.int64),
+                         frame_poses=np.array([f[1] for f in s.frames], np.float64).reshape(-1, 4, 4))
+            name = f'submap_{s.id:03d}.safetensors'
+            save_file({k: np.ascontiguousarray(v) for k, v in state.items()}, str(out / name))
+            index.append({'id': s.id, 'file': name, 'points': len(s.cloud), 'keyframe_index': s.keyframe_index,
+                          'keyframe_stamp': s.keyframe_stamp, 'frames': len(s.frames)})
+        (out / 'submaps.json').write_text(json.dumps({'submaps': index, 'frames': self.frames,
+                                                      'mapped': self.mapped}, indent=2) + '\n')
+        return out

@@ -1,0 +1,72 @@
+"""The initial pose guess that tracking refines.
+
+The paper starts each frame from a constant-velocity guess. With the few iterations a CPU affords, an error
+of a centimetre in that guess is not recovered and compounds (measured, docs/deviations.md), so the
+``odometry`` option starts instead from Open3D's frame-to-frame RGB-D odometry (hybrid photometric +
+geometric, 8 ms per QVGA frame here), falling back to constant velocity when odometry fails.
+"""
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+import open3d.core as o3c
+
+from loopy_msgs_py.camera_model import Intrinsics
+
+MODES = ('constant_velocity', 'odometry', 'previous')
+
+
+def constant_velocity(prev: np.ndarray, prev2: np.ndarray | None) -> np.ndarray:
+    """T_k guess = T_{k-1} (T_{k-2}^-1 T_{k-1})."""
+    return prev if prev2 is None else prev @ (np.linalg.inv(prev2) @ prev)
+
+
+class MotionPrior:
+    def __init__(self, mode: str = 'constant_velocity', min_fitness: float = 0.3, depth_max: float = 6.0):
+        if mode not in MODES:
+            raise ValueError(f'tracking init must be one of {MODES}, got {mode!r}')
+        self.mode, self.min_fitness, self.depth_max = mode, min_fitness, depth_max
+        self._prev_rgbd = None
+        self._K = None
+        self.odometry_failures = 0
+        self._criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in (6, 3, 1)]
+
+    def _rgbd(self, rgb_u8: np.ndarray, depth_m: np.ndarray):
+        depth = np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32)
+        return o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb_u8))),
+                                        o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth))))
+
+    def _odometry(self, cur) -> np.ndarray | None:
+        """T_prev_cur, or None when odometry does not converge to a well-supported motion."""
+        try:
+            res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
+                cur, self._prev_rgbd, self._K, o3c.Tensor(np.eye(4)), 1.0, self.depth_max, self._criteria,
+                o3d.t.pipelines.odometry.Method.Hybrid)
+        except RuntimeError:
+            return None
+        T = res.transformation.numpy()
+        if res.fitness < self.min_fitness or not np.all(np.isfinite(T)):
+            return None
+        return T
+
+    def guess(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, poses: list[np.ndarray]) -> np.ndarray:
+        """Initial camera-to-world pose of this frame given the poses tracked so far (at least one)."""
+        if self.mode == 'odometry':
+            cur = self._rgbd(rgb_u8, depth_m)
+            if self._K is None:
+                self._K = o3c.Tensor(intr.K.astype(np.float64))
+            T_rel = self._odometry(cur) if self._prev_rgbd is not None and poses else None
+            if T_rel is None and self._prev_rgbd is not None and poses:
+                self.odometry_failures += 1
+            self._prev_rgbd = cur
+            if T_rel is not None:
+                return poses[-1] @ T_rel
+        if not poses:
+            return np.eye(4)
+        if self.mode == 'previous':
+            return poses[-1]
+        return constant_velocity(poses[-1], poses[-2] if len(poses) > 1 else None)
+
+    def rebase(self) -> None:
+        """Forget the previous frame (after a drop or a relocalisation the motion to it is unknown)."""
+        self._prev_rgbd = None

@@ -1,0 +1,101 @@
+"""The tracker's state over a stream: the active submap model it last received, the poses so far, the
+motion prior, and the global keyframe (new submap) decisions. ROS-free; the node feeds it frames and models.
+
+Poses are tracked in the active submap's frame (the frame its points were mapped in) and reported in
+``map`` through that submap's loop-closure correction.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from loopy_mapper.config import SlamConfig
+from loopy_mapper.decoders import Decoders
+from loopy_mapper.frame import prepare_frame
+from loopy_mapper.neural_point_cloud import NeuralPointCloud
+from loopy_mapper.submap import MappingSchedule, needs_new_submap
+from loopy_msgs_py.camera_model import Intrinsics
+
+from .motion_prior import MotionPrior
+from .tracking import FrameTracker
+
+
+@dataclass
+class TrackedFrame:
+    index: int
+    stamp_ns: int
+    T_wc: np.ndarray            # in map
+    T_local: np.ndarray         # in the active submap's frame
+    submap_id: int
+    new_submap: bool            # this frame is a global keyframe that starts submap ``submap_id``
+    mapping: bool               # the mapper maps this frame
+    tracked: bool               # False: no model yet, the pose is the motion prior's guess
+    loss: float
+    valid_rays: int
+
+
+@dataclass
+class Model:
+    cloud: NeuralPointCloud
+    decoders: Decoders
+    submap_id: int
+    stamp_ns: int
+
+
+class TrackingSession:
+    def __init__(self, cfg: SlamConfig, submap_translation_m: float = 0.3, submap_rotation_deg: float = 20.0,
+                 start_pose: np.ndarray | None = None):
+        self.cfg = cfg
+        self.theta, self.sigma = submap_translation_m, submap_rotation_deg
+        self.tracker = FrameTracker(cfg)
+        self.prior = MotionPrior(cfg.tracking.init)
+        self.start_pose = np.eye(4) if start_pose is None else start_pose
+        self.model: Model | None = None
+        self.local_poses: list[np.ndarray] = []
+        self.frames: list[TrackedFrame] = []
+        self.submap_id = -1
+        self.keyframe_local: np.ndarray | None = None
+        self.correction = np.eye(4)          # T_map<-active submap
+        self.schedule = MappingSchedule(cfg.mapping.every)
+
+    def set_model(self, cloud_state: dict, decoder_arrays: dict, submap_id: int, stamp_ns: int) -> None:
+        dec = Decoders(self.cfg.points.feature_dim).load_arrays(decoder_arrays).to(self.cfg.device)
+        dec.requires_grad_(False)
+        self.model = Model(NeuralPointCloud.from_state(cloud_state, self.cfg.device), dec, submap_id, stamp_ns)
+
+    def last_mapping_stamp(self, before_index: int) -> int | None:
+        """Stamp of the latest frame mapped before frame ``before_index`` (lockstep waits for its model)."""
+        for f in reversed(self.frames[:before_index]):
+            if f.mapping:
+                return f.stamp_ns
+        return None
+
+    def track(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, stamp_ns: int) -> TrackedFrame:
+        k = len(self.frames)
+        guess = self.prior.guess(rgb_u8, depth_m, intr, self.local_poses)
+        loss, valid, tracked = float('nan'), 0, False
+        if k == 0:
+            T = self.start_pose.copy()
+        elif self.model is None or len(self.model.cloud) == 0:
+            T = guess
+        else:
+            pf = prepare_frame(rgb_u8, depth_m, intr, self.cfg.points, self.cfg.device)
+            with torch.enable_grad():
+                res = self.tracker.track(self.model.cloud, self.model.decoders, pf, guess)
+            T, loss, valid, tracked = res.T_wc, res.loss, res.valid_rays, True
+        self.local_poses.append(T)
+        new_submap = k == 0 or needs_new_submap(T, self.keyframe_local, self.theta, self.sigma)
+        if new_submap:
+            self.submap_id += 1
+            self.keyframe_local = T.copy()
+        mapping = self.schedule.step(new_submap)
+        f = TrackedFrame(k, stamp_ns, self.correction @ T, T, self.submap_id, new_submap, mapping, tracked, loss,
+                         valid)
+        self.frames.append(f)
+        return f
+
+    def skip(self) -> None:
+        """A frame was dropped: the motion prior must not relate the next frame to the one before it."""
+        self.prior.rebase()

@@ -1,0 +1,174 @@
+"""tracker_node: frame-to-model tracking of each RGB-D frame against the active submap it last received.
+
+Subscribes: colour, depth, camera_info (synchronised; see loopy_msgs_py.rgbd_input), the active submap model
+(/loopy/active_submap/model + /decoders, latched). Publishes /loopy/pose (PoseStamped, the image stamp),
+/loopy/odometry, /loopy/path and /loopy/keyframes (PoseStamped per global keyframe, frame_id submap_<id>).
+
+Live mode never waits for the mapper: it keeps the newest frame only (counting the ones it drops) and tracks
+against the last model. In lockstep (bag regression) it tracks every frame in order, waits for the model of
+the last mapped frame, and acknowledges each frame on ``ack_topic`` so the player sends the next one.
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import torch
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry, Path as PathMsg
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import Float32MultiArray, Header
+
+from loopy_mapper.config import load_preset
+from loopy_msgs_py import topics
+from loopy_msgs_py.conversions import ConversionError
+from loopy_msgs_py.conversions.model import msg_to_cloud_state, multiarray_to_tensors
+from loopy_msgs_py.conversions.pose import matrices_to_path, matrix_to_odometry, matrix_to_pose_stamped, ns_to_stamp
+from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
+from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node
+from loopy_msgs_py.rgbd_input import RGBDInput
+
+from .session import TrackingSession
+
+
+class TrackerNode(Node):
+    def __init__(self):
+        super().__init__('tracker', allow_undeclared_parameters=True,
+                         automatically_declare_parameters_from_overrides=True)
+        d = lambda name, default: declare(self, name, default)  # noqa: E731
+        self.device = d('device', 'cuda' if torch.cuda.is_available() else 'cpu')
+        torch.set_num_threads(max(int(d('threads', 1)), 1))
+        self.output_dir = d('output_dir', '')
+        self.lockstep = bool(d('lockstep', False))
+        self.model_wait = float(d('model_timeout', 300.0))
+        self.map_frame = d('map_frame', topics.MAP_FRAME)
+        self.camera_frame = d('camera_frame', topics.CAMERA_OPTICAL_FRAME)
+        params = parameters_dict(self)
+        cfg = load_preset(str(params.get('preset', 'cpu')), params)
+        cfg.device = self.device
+        self.session = TrackingSession(cfg, float(params.get('submap_translation_m', 0.3)),
+                                       float(params.get('submap_rotation_deg', 20.0)))
+        self.queue: deque = deque()
+        self.dropped = 0
+        self.pending_cloud: dict[int, tuple[str, dict]] = {}
+        self.pending_decoders: dict[int, dict] = {}
+        latched = topics.latched_qos()
+        self.pose_pub = self.create_publisher(PoseStamped, topics.POSE, topics.bag_qos())
+        self.odom_pub = self.create_publisher(Odometry, topics.ODOMETRY, 10)
+        self.path_pub = self.create_publisher(PathMsg, topics.PATH, latched)
+        self.kf_pub = self.create_publisher(PoseStamped, topics.KEYFRAMES, topics.bag_qos())
+        self.ack_pub = self.create_publisher(Header, d('ack_topic', topics.PLAYER_ACK), topics.bag_qos())
+        self.create_subscription(PointCloud2, topics.ACTIVE_SUBMAP_MODEL, self._on_model_cloud, latched)
+        self.create_subscription(Float32MultiArray, topics.ACTIVE_SUBMAP_DECODERS, self._on_decoders, latched)
+        self.input = RGBDInput(self, self._on_frame)
+        self.t_track = 0.0
+        self.get_logger().info(f'tracking on {self.device}, preset {cfg.preset}, init {cfg.tracking.init}, '
+                               f'{cfg.tracking.iters} iterations x {cfg.tracking.pixels} pixels, '
+                               f'{"lockstep" if self.lockstep else "live"}')
+
+    # --- input -------------------------------------------------------------------------------------------
+    def _on_frame(self, stamp_ns, rgb, depth, intr) -> None:
+        if not self.lockstep and self.queue:
+            self.queue.clear()                # live: a newer frame supersedes an untracked one
+            self.dropped += 1
+            self.session.skip()
+        self.queue.append((stamp_ns, rgb, depth, intr))
+
+    def _on_model_cloud(self, msg: PointCloud2) -> None:
+        try:
+            state = msg_to_cloud_state(msg)
+        except ConversionError as exc:
+            self.get_logger().error(f'active submap model rejected: {exc}')
+            return
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        self.pending_cloud = {stamp: (msg.header.frame_id, state)}
+        self._pair_model()
+
+    def _on_decoders(self, msg: Float32MultiArray) -> None:
+        try:
+            stamp, _, tensors = multiarray_to_tensors(msg)
+        except ConversionError as exc:
+            self.get_logger().error(f'active submap decoders rejected: {exc}')
+            return
+        self.pending_decoders = {stamp: tensors}
+        self._pair_model()
+
+    def _pair_model(self) -> None:
+        common = set(self.pending_cloud) & set(self.pending_decoders)
+        if not common:
+            return
+        stamp = max(common)
+        frame_id, state = self.pending_cloud[stamp]
+        try:
+            submap_id = int(frame_id.rsplit('_', 1)[1])
+            self.session.set_model(state, self.pending_decoders[stamp], submap_id, stamp)
+        except (ValueError, IndexError) as exc:
+            self.get_logger().error(f'active submap model ({frame_id}) not usable: {exc}')
+            return
+        self.get_logger().debug(f'model of submap {submap_id} at {stamp}: {len(state["positions"])} points')
+
+    # --- main loop ---------------------------------------------------------------------------------------
+    def _model_ready(self) -> bool:
+        """Lockstep: the model must include the last frame mapped before this one."""
+        need = self.session.last_mapping_stamp(len(self.session.frames))
+        have = self.session.model.stamp_ns if self.session.model is not None else -1
+        return need is None or have >= need
+
+    def run(self, spin_once) -> None:
+        waited_since = None
+        while True:
+            spin_once(0.005 if self.queue else 0.05)
+            if not self.queue:
+                continue
+            if self.lockstep and not self._model_ready():
+                waited_since = waited_since or time.monotonic()
+                if time.monotonic() - waited_since < self.model_wait:
+                    continue
+                self.get_logger().error(f'no model for the last mapped frame within {self.model_wait} s: '
+                                        'tracking against the one held')
+            waited_since = None
+            self._track(*self.queue.popleft())
+
+    def _track(self, stamp_ns, rgb, depth, intr) -> None:
+        t0 = time.monotonic()
+        f = self.session.track(rgb, depth, intr, stamp_ns)
+        self.t_track += time.monotonic() - t0
+        stamp = ns_to_stamp(stamp_ns)
+        if f.new_submap:
+            kf = matrix_to_pose_stamped(f.T_local, stamp, topics.submap_frame(f.submap_id))
+            self.kf_pub.publish(kf)
+            self.get_logger().info(f'frame {f.index}: global keyframe, submap {f.submap_id}')
+        self.pose_pub.publish(matrix_to_pose_stamped(f.T_wc, stamp, self.map_frame))
+        self.odom_pub.publish(matrix_to_odometry(f.T_wc, stamp, self.map_frame, self.camera_frame))
+        frames = self.session.frames
+        self.path_pub.publish(matrices_to_path([x.stamp_ns * 1e-9 for x in frames], [x.T_wc for x in frames],
+                                               self.map_frame, stamp))
+        if self.lockstep:
+            self.ack_pub.publish(Header(stamp=stamp))
+        if not f.tracked and f.index > 0:
+            self.get_logger().warning(f'frame {f.index}: no model yet, pose from the motion prior only')
+        if f.index % 30 == 0:
+            self.get_logger().info(f'frame {f.index}: loss {f.loss:.4f}, {f.valid_rays} rays, '
+                                   f'{self.t_track / (f.index + 1):.2f} s/frame, {self.dropped} dropped')
+
+    def finish(self) -> None:
+        frames = self.session.frames
+        self.get_logger().info(f'{len(frames)} frames tracked, {self.dropped} dropped, '
+                               f'{self.input.rejected} rejected, {self.session.prior.odometry_failures} '
+                               'odometry failures')
+        if self.output_dir and frames:
+            out = Path(self.output_dir) / 'tracker'
+            out.mkdir(parents=True, exist_ok=True)
+            write_tum_trajectory(out / 'trajectory.txt', [x.stamp_ns * 1e-9 for x in frames], [x.T_wc for x in frames])
+            self.get_logger().info(f'trajectory saved to {out / "trajectory.txt"}')
+
+
+def main(args=None) -> int:
+    return run_node(TrackerNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
