@@ -60,14 +60,16 @@ class TrackingSession:
         self.correction = np.eye(4)          # T_map<-active submap
         self.schedule = MappingSchedule(cfg.mapping.every)
 
-    def set_model(self, cloud_state: dict, decoder_arrays: dict, submap_id: int, stamp_ns: int) -> None:
+    def make_model(self, cloud_state: dict, decoder_arrays: dict, submap_id: int, stamp_ns: int) -> Model:
+        """A received model, ready to track against (assign it to ``model``)."""
         dec = Decoders(self.cfg.points.feature_dim).load_arrays(decoder_arrays).to(self.cfg.device)
         dec.requires_grad_(False)
-        self.model = Model(NeuralPointCloud.from_state(cloud_state, self.cfg.device), dec, submap_id, stamp_ns)
+        return Model(NeuralPointCloud.from_state(cloud_state, self.cfg.device), dec, submap_id, stamp_ns)
 
-    def last_mapping_stamp(self, before_index: int) -> int | None:
-        """Stamp of the latest frame mapped before frame ``before_index`` (lockstep waits for its model)."""
-        for f in reversed(self.frames[:before_index]):
+    def last_mapping_stamp(self, before_index: int, lag: int = 0) -> int | None:
+        """Stamp of the latest frame mapped at least ``lag`` frames before frame ``before_index`` - 1 (lockstep
+        waits for its model; a lag lets mapping run while the next frames are tracked, as live)."""
+        for f in reversed(self.frames[:max(before_index - lag, 1)]):   # never without the first model
             if f.mapping:
                 return f.stamp_ns
         return None

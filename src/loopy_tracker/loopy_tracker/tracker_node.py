@@ -44,6 +44,8 @@ class TrackerNode(Node):
         self.output_dir = d('output_dir', '')
         self.lockstep = bool(d('lockstep', False))
         self.model_wait = float(d('model_timeout', 300.0))
+        # lockstep: frame j is tracked against a model that includes every frame mapped before j - lag
+        self.model_lag = int(d('lockstep_model_lag', 0))
         self.map_frame = d('map_frame', topics.MAP_FRAME)
         self.camera_frame = d('camera_frame', topics.CAMERA_OPTICAL_FRAME)
         params = parameters_dict(self)
@@ -55,6 +57,7 @@ class TrackerNode(Node):
         self.dropped = 0
         self.pending_cloud: dict[int, tuple[str, dict]] = {}
         self.pending_decoders: dict[int, dict] = {}
+        self.models: dict = {}               # stamp -> Model, the newest few (lockstep picks one exactly)
         latched = topics.latched_qos()
         self.pose_pub = self.create_publisher(PoseStamped, topics.POSE, topics.bag_qos())
         self.odom_pub = self.create_publisher(Odometry, topics.ODOMETRY, 10)
@@ -84,7 +87,7 @@ class TrackerNode(Node):
             self.get_logger().error(f'active submap model rejected: {exc}')
             return
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        self.pending_cloud = {stamp: (msg.header.frame_id, state)}
+        self.pending_cloud[stamp] = (msg.header.frame_id, state)
         self._pair_model()
 
     def _on_decoders(self, msg: Float32MultiArray) -> None:
@@ -93,7 +96,7 @@ class TrackerNode(Node):
         except ConversionError as exc:
             self.get_logger().error(f'active submap decoders rejected: {exc}')
             return
-        self.pending_decoders = {stamp: tensors}
+        self.pending_decoders[stamp] = tensors
         self._pair_model()
 
     def _pair_model(self) -> None:
@@ -101,21 +104,34 @@ class TrackerNode(Node):
         if not common:
             return
         stamp = max(common)
-        frame_id, state = self.pending_cloud[stamp]
+        frame_id, state = self.pending_cloud.pop(stamp)
+        decoders = self.pending_decoders.pop(stamp)
+        for pending in (self.pending_cloud, self.pending_decoders):     # halves older than a pair never pair
+            for old in [k for k in pending if k < stamp]:
+                del pending[old]
         try:
             submap_id = int(frame_id.rsplit('_', 1)[1])
-            self.session.set_model(state, self.pending_decoders[stamp], submap_id, stamp)
+            model = self.session.make_model(state, decoders, submap_id, stamp)
         except (ValueError, IndexError) as exc:
             self.get_logger().error(f'active submap model ({frame_id}) not usable: {exc}')
             return
-        self.get_logger().debug(f'model of submap {submap_id} at {stamp}: {len(state["positions"])} points')
+        self.models[stamp] = model
+        while len(self.models) > 8:
+            del self.models[min(self.models)]
+        if not self.lockstep:
+            self.session.model = model
 
     # --- main loop ---------------------------------------------------------------------------------------
     def _model_ready(self) -> bool:
-        """Lockstep: the model must include the last frame mapped before this one."""
-        need = self.session.last_mapping_stamp(len(self.session.frames))
-        have = self.session.model.stamp_ns if self.session.model is not None else -1
-        return need is None or have >= need
+        """Lockstep: track against exactly the model of the last frame mapped before this one (less the
+        lag), whatever else has arrived meanwhile, so that runs repeat."""
+        need = self.session.last_mapping_stamp(len(self.session.frames), self.model_lag)
+        if need is None:
+            return True
+        if need in self.models:
+            self.session.model = self.models[need]
+            return True
+        return False
 
     def run(self, spin_once) -> None:
         waited_since = None
@@ -128,7 +144,9 @@ class TrackerNode(Node):
                 if time.monotonic() - waited_since < self.model_wait:
                     continue
                 self.get_logger().error(f'no model for the last mapped frame within {self.model_wait} s: '
-                                        'tracking against the one held')
+                                        'tracking against the newest one held')
+                if self.models:
+                    self.session.model = self.models[max(self.models)]
             waited_since = None
             self._track(*self.queue.popleft())
 

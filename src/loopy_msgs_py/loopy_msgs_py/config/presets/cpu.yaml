@@ -11,7 +11,8 @@
     keyframe_every: 5
     mapping_window: 6
     tracking_init: odometry
-    tracking_iters: 40
+    tracking_iters: 15
+    lockstep_model_lag: 4
     tracking_lr: 0.004
     tracking_lr_trans: 0.004
     mapping_iters: 30

@@ -1,0 +1,154 @@
+"""ROS-free parts of the live graph: submaps, the mapping schedule, the motion prior, the model wire format."""
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from conftest import BUNDLED_BAG
+from loopy_mapper.config import load_preset
+from loopy_mapper.decoders import Decoders, make_decoders
+from loopy_mapper.frame import prepare_frame
+from loopy_mapper.mapping_session import MappingSession
+from loopy_mapper.neural_point_cloud import NeuralPointCloud
+from loopy_mapper.submap import MappingSchedule, SubmapSet, needs_new_submap, visible_points
+from loopy_msgs_py.camera_model import Intrinsics
+from loopy_msgs_py.conversions import ConversionError
+from loopy_msgs_py.conversions.model import (cloud_state_to_msg, msg_to_cloud_state, multiarray_to_tensors,
+                                             tensors_to_multiarray)
+from loopy_tracker.motion_prior import MotionPrior, constant_velocity
+from loopy_tracker.session import TrackingSession
+
+INTR = Intrinsics(64, 48, 50.0, 50.0, 31.5, 23.5)
+
+
+def pose(t=(0, 0, 0), rotvec_deg=(0, 0, 0)):
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(np.radians(rotvec_deg)).as_matrix()
+    T[:3, 3] = t
+    return T
+
+
+def flat_frame(depth=2.0):
+    rgb = np.full((INTR.height, INTR.width, 3), 128, np.uint8)
+    return prepare_frame(rgb, np.full((INTR.height, INTR.width), depth, np.float32), INTR, load_preset('cpu').points)
+
+
+def test_new_submap_rule_uses_translation_and_rotation_thresholds():
+    kf = pose()
+    assert not needs_new_submap(pose((0.29, 0, 0)), kf, 0.3, 20.0)
+    assert needs_new_submap(pose((0.31, 0, 0)), kf, 0.3, 20.0)
+    assert not needs_new_submap(pose(rotvec_deg=(0, 19, 0)), kf, 0.3, 20.0)
+    assert needs_new_submap(pose(rotvec_deg=(0, 21, 0)), kf, 0.3, 20.0)
+    assert not needs_new_submap(pose((0.4, 0, 0)), kf, 0.45, 30.0)      # the tum preset's thresholds
+
+
+def test_mapping_schedule_every_n_frames_and_at_every_keyframe():
+    s = MappingSchedule(5)
+    mapped = [k for k, new in enumerate([True] + [False] * 6 + [True] + [False] * 7) if s.step(new)]
+    assert mapped == [0, 5, 7, 12]
+
+
+def test_new_submap_inherits_the_points_the_keyframe_sees_with_their_features():
+    cfg = load_preset('cpu')
+    subs = SubmapSet(cfg, make_decoders())
+    frame = flat_frame(2.0)
+    first = subs.start(frame, pose(), 0, 0.0)
+    assert len(first.cloud) == 0 and len(first.inherited) == 0
+    on_wall = np.array([[0.0, 0.0, 2.0], [0.3, 0.2, 2.01]])       # seen, at the observed depth
+    behind = np.array([[0.0, 0.0, 2.5]])                           # in view but 0.5 m behind the surface
+    outside = np.array([[5.0, 0.0, 2.0]])                          # out of the image
+    first.cloud.add(np.concatenate([on_wall, behind, outside]), np.full(4, 0.08))
+    assert list(visible_points(first.cloud, frame, pose(), 0.05)) == [0, 1]
+    second = subs.start(frame, pose(), 5, 0.5)
+    assert second.id == 1 and subs.active is second
+    assert second.inherited.tolist() == [[0, 0], [1, 1]]
+    assert torch.equal(second.cloud.f_geo, first.cloud.f_geo[:2])
+    assert torch.equal(second.cloud.f_col, first.cloud.f_col[:2])
+    assert np.allclose(second.cloud.positions, on_wall)
+
+
+def test_corrections_are_absolute_so_applying_twice_changes_nothing():
+    subs = SubmapSet(load_preset('cpu'), make_decoders())
+    s0 = subs.start(flat_frame(), pose(), 0, 0.0)
+    s0.cloud.add(np.array([[0.0, 0.0, 2.0]]), np.array([0.08]))
+    T = pose((0.1, 0, 0), (0, 5, 0))
+    assert subs.apply_corrections({0: T}) == 1
+    once = s0.points_in_map().copy()
+    assert subs.apply_corrections({0: T}) == 0
+    assert np.allclose(s0.points_in_map(), once)
+    assert np.allclose(once[0], (T @ [0, 0, 2.0, 1])[:3], atol=1e-6)
+    assert subs.apply_corrections({7: T}) == 0                      # unknown submap ids are ignored
+
+
+def test_model_wire_format_round_trips_and_rejects_bad_messages():
+    cloud = NeuralPointCloud(32, seed=1)
+    cloud.add(np.random.default_rng(0).normal(size=(50, 3)), np.full(50, 0.05))
+    state = cloud.state()
+    msg = cloud_state_to_msg(state, 'submap_3')
+    back = msg_to_cloud_state(msg)
+    for k in state:
+        assert np.array_equal(back[k], state[k]), k
+    dec = Decoders(32, seed=4)
+    arr = tensors_to_multiarray(dec.arrays(), 123456789, 'submap_3')
+    stamp, frame_id, tensors = multiarray_to_tensors(arr)
+    assert (stamp, frame_id) == (123456789, 'submap_3')
+    other = Decoders(32, seed=9).load_arrays(tensors)
+    x, f = torch.randn(10, 3), torch.randn(10, 32)
+    assert torch.equal(other.rgb(x, f), dec.rgb(x, f))
+    arr.layout.dim[0].label = 'garbage'
+    with pytest.raises(ConversionError):
+        multiarray_to_tensors(arr)
+    state['f_geo'][0, 0] = np.nan
+    with pytest.raises(ConversionError, match='non-finite'):
+        msg_to_cloud_state(cloud_state_to_msg(state, 'submap_3'))
+    with pytest.raises(ValueError):
+        Decoders(16).load_arrays(tensors)
+
+
+@pytest.fixture(scope='module')
+def bag_frames():
+    from loopy_msgs_py.bags.bag_io import read_bag_frames, read_ground_truth
+    frames, _ = read_bag_frames(BUNDLED_BAG)
+    stamps, gt = read_ground_truth(BUNDLED_BAG)
+    return list(frames)[:6], gt[:6]
+
+
+def test_odometry_prior_recovers_frame_to_frame_motion(bag_frames):
+    frames, gt = bag_frames
+    prior = MotionPrior('odometry')
+    poses = []
+    for f in frames:
+        poses.append(prior.guess(f.rgb, f.depth, f.intrinsics, poses))
+    for k in range(1, len(frames)):
+        rel_est = np.linalg.inv(poses[k - 1]) @ poses[k]
+        rel_gt = np.linalg.inv(gt[k - 1]) @ gt[k]
+        err = np.linalg.inv(rel_gt) @ rel_est
+        assert np.linalg.norm(err[:3, 3]) < 0.01, k
+        assert np.degrees(Rotation.from_matrix(err[:3, :3]).magnitude()) < 0.5, k
+    assert prior.odometry_failures == 0
+    # a frame without any depth cannot be registered: the prior falls back to constant velocity
+    blank = np.zeros_like(frames[0].depth)
+    guess = prior.guess(frames[0].rgb, blank, frames[0].intrinsics, poses)
+    assert prior.odometry_failures == 1
+    assert np.allclose(guess, constant_velocity(poses[-1], poses[-2]))
+
+
+def test_tracking_and_mapping_sessions_agree_on_submaps_and_mapped_frames(bag_frames):
+    """The tracker's decisions drive the mapper: same submap starts, same mapped frames, and a model."""
+    frames, _ = bag_frames
+    cfg = load_preset('cpu', {'tracking_iters': 3, 'mapping_iters': 3, 'mapping_first_iters': 5})
+    tracking = TrackingSession(cfg, submap_translation_m=0.3, submap_rotation_deg=20.0)
+    mapping = MappingSession(cfg)
+    for k, f in enumerate(frames):
+        tf = tracking.track(f.rgb, f.depth, f.intrinsics, int(f.stamp * 1e9))
+        assert tf.tracked == (k > 0)
+        info = mapping.add_frame(tf.stamp_ns, f.rgb, f.depth, f.intrinsics, tf.T_local, tf.new_submap)
+        assert (info is not None) == tf.mapping
+        if info is not None:
+            sub = mapping.submaps.active
+            tracking.model = tracking.make_model(sub.cloud.state(), mapping.decoders.arrays(), sub.id, tf.stamp_ns)
+    assert [f.index for f in tracking.frames if f.mapping] == [0, 5]
+    assert tracking.frames[0].new_submap and np.allclose(tracking.frames[0].T_wc, np.eye(4))
+    assert len(mapping.submaps.submaps) == 1 + sum(f.new_submap for f in tracking.frames[1:])
+    xyz, rgb = mapping.map_cloud()
+    assert len(xyz) == len(rgb) > 1000 and rgb.dtype == np.uint8
