@@ -46,6 +46,18 @@ class Child:
 class ProcessGroup:
     def __init__(self, env: dict, log_dir: Path):
         self.env, self.log_dir, self.children = env, log_dir, []
+        self.peak_rss_mb: dict[str, float] = {}
+
+    def sample_memory(self) -> None:
+        """Peak resident memory of each running child (VmHWM), kept for metrics.json."""
+        for c in self.children:
+            try:
+                for line in Path(f'/proc/{c.proc.pid}/status').read_text().splitlines():
+                    if line.startswith('VmHWM:'):
+                        mb = int(line.split()[1]) / 1024
+                        self.peak_rss_mb[c.name] = round(max(mb, self.peak_rss_mb.get(c.name, 0.0)), 1)
+            except (OSError, ValueError):
+                pass
 
     def start(self, name: str, cmd: list[str]) -> Child:
         log = self.log_dir / f'{name}.log'
@@ -118,10 +130,13 @@ def run(a) -> int:
         waits = [f'{topics.GROUND_TRUTH_POSE}=1']
         if present:
             waits += [f'{topics.COLOR_IMAGE}={len(present)}']
-        if has_tracker:
-            waits += [f'{topics.POSE}=1']
+        if has_tracker:    # the recorder (and the mapper) must hear the first pose and keyframe
+            readers = 1 + any(exe == 'mapper_node' for _, exe, _, _ in present)
+            waits += [f'{topics.POSE}={readers}', f'{topics.KEYFRAMES}={readers}']
         player = group.start('player', [find_executable('bag_player_node'), '--ros-args',
                                         '-p', f'bag:={bag}', '-p', f'rate:={a.rate or 0.0}',
+                                        '-p', f'start_offset:={float(a.start_offset)}',
+                                        '-p', f'duration:={float(a.duration)}',
                                         '-p', f'lockstep:={str(lockstep).lower()}',
                                         '-p', f'wait_for:={json.dumps(waits)}',
                                         '-p', 'progress_every:=30',
@@ -131,6 +146,7 @@ def run(a) -> int:
         shown = 0
         while player.proc.poll() is None:
             time.sleep(0.5)
+            group.sample_memory()
             lines = player.log.read_text(errors='replace').splitlines()
             for line in lines[shown:]:
                 if 'frame ' in line or 'finished' in line:
@@ -148,6 +164,7 @@ def run(a) -> int:
         print(f'loopy-slam: {exc}', file=sys.stderr)
         rc = 1
     finally:
+        group.sample_memory()
         for c in group.children:
             if c.name not in ('recorder',):
                 group.stop(c, a.stop_timeout)
@@ -156,6 +173,8 @@ def run(a) -> int:
                 group.stop(c, a.stop_timeout)
     wall = time.monotonic() - t0
     metrics = collect_metrics(out, bag, wall, [exe for _, exe, _, _ in present], [exe for _, exe, _ in missing])
+    metrics['processes'] = {c.name: c.proc.pid for c in group.children}
+    metrics['peak_rss_mb'] = group.peak_rss_mb
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
     print(json.dumps(metrics, indent=2))
     return rc
@@ -183,6 +202,8 @@ def main(argv=None) -> int:
     r.add_argument('--out', required=True, help='output folder')
     r.add_argument('--rate', type=float, default=None,
                    help='replay in real time scaled by R, like a live camera (default: lockstep)')
+    r.add_argument('--start-offset', type=float, default=0.0, help='skip this many seconds of the bag')
+    r.add_argument('--duration', type=float, default=0.0, help='replay only this many seconds (0: to the end)')
     r.add_argument('--no-loop-closure', action='store_true', help='do not start the loop closer')
     r.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or by pid)')
     r.add_argument('--stop-timeout', type=float, default=120.0, help='seconds a node may take to save on exit')

@@ -1,0 +1,47 @@
+"""The live graph end to end: tracker, mapper, player and recorder as separate processes on real DDS."""
+import json
+import os
+
+import numpy as np
+import open3d as o3d
+
+from conftest import BUNDLED_BAG, run_exe
+from loopy_msgs_py import topics
+from loopy_msgs_py.bags.bag_io import bag_topics, iter_bag
+from loopy_msgs_py.conversions.model import msg_to_cloud_state, multiarray_to_tensors
+from loopy_msgs_py.evaluation.trajectory_metrics import read_tum_trajectory
+
+
+def test_graph_on_the_first_second_of_the_bundled_bag(tmp_path, ros_env):
+    out = tmp_path / 'out'
+    run_exe('loopy-slam', 'run', '--bag', str(BUNDLED_BAG), '--preset', 'cpu', '--out', str(out),
+            '--duration', '1.0', '--domain-id', ros_env['ROS_DOMAIN_ID'], env=ros_env, timeout=900)
+    m = json.loads((out / 'metrics.json').read_text())
+    n = 31                                                     # frames in the first second (30 fps)
+    assert m['frames_in'] == n and m['frames_tracked'] == n
+    procs = m['processes']
+    assert {'tracker_node', 'mapper_node', 'player', 'recorder'} <= set(procs)
+    assert len(set(procs.values())) == len(procs) and os.getpid() not in procs.values()
+    assert all(m['peak_rss_mb'][name] > 50 for name in ('tracker_node', 'mapper_node'))
+    rec = bag_topics(out / 'output.mcap')
+    for topic in (topics.POSE, topics.ODOMETRY, topics.PLAYER_ACK):
+        assert rec[topic][1] == n, topic
+    mapped = rec[topics.ACTIVE_SUBMAP_MODEL][1]
+    assert mapped >= n // 5 and rec[topics.ACTIVE_SUBMAP_DECODERS][1] == mapped
+    assert rec[topics.MAP_CLOUD][1] == mapped and rec[topics.SUBMAP_CLOUDS][1] == mapped
+    assert rec[topics.KEYFRAMES][1] == m['submaps'] >= 1
+    assert rec[topics.PATH][0] == 'nav_msgs/msg/Path'
+    # the model as it went over the wire decodes into points and decoder tensors
+    last = [msg for msg in iter_bag(out / 'output.mcap', {topics.ACTIVE_SUBMAP_MODEL, topics.ACTIVE_SUBMAP_DECODERS})]
+    cloud = msg_to_cloud_state([x for x in last if x.topic == topics.ACTIVE_SUBMAP_MODEL][-1].decode())
+    stamp, frame_id, tensors = multiarray_to_tensors([x for x in last if x.topic == topics.ACTIVE_SUBMAP_DECODERS][-1].decode())
+    assert len(cloud['positions']) > 1000 and cloud['f_geo'].shape[1] == 32
+    assert frame_id.startswith('submap_') and any(k.startswith('color.') for k in tensors)
+    # what a user takes home: trajectory, map, the nodes' own saves
+    stamps, poses = read_tum_trajectory(out / 'trajectory.txt')
+    assert len(stamps) == n and np.allclose(poses[0], np.eye(4), atol=1e-6)
+    assert m['ate_rmse_m'] < 0.05
+    assert len(o3d.io.read_point_cloud(str(out / 'map.ply')).points) > 1000
+    saved = json.loads((out / 'mapper' / 'submaps.json').read_text())
+    assert saved['frames'] == n and len(saved['submaps']) == m['submaps']
+    assert len(read_tum_trajectory(out / 'tracker' / 'trajectory.txt')[0]) == n
