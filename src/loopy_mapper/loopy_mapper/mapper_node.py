@@ -1,7 +1,7 @@
 """mapper_node: grows and optimises the neural point cloud submaps from tracked frames.
 
-Subscribes: colour, depth, camera_info (synchronised), /loopy/pose (the tracker's poses, joined by stamp) and
-/loopy/keyframes (global keyframes: each starts a submap). After each mapping step it publishes the active
+Subscribes: colour, depth, camera_info (synchronised) and /loopy/tracked_frames (each frame's pose in its
+submap's frame, frame_id submap_<id>; joined with the images by stamp; a new id starts a submap). After each mapping step it publishes the active
 submap model for the tracker (/loopy/active_submap/model as PointCloud2 with multi-count feature fields,
 /loopy/active_submap/decoders as Float32MultiArray; latched), the active submap's coloured cloud
 (/loopy/submaps/cloud, frame submap_<id>) and the assembled map (/loopy/map, frame map, latched).
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 import torch
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseArray, PoseStamped
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray
@@ -23,7 +23,7 @@ from std_msgs.msg import Float32MultiArray
 from loopy_msgs_py import topics
 from loopy_msgs_py.conversions.model import cloud_state_to_msg, tensors_to_multiarray
 from loopy_msgs_py.conversions.pointcloud import xyz_rgb_to_cloud
-from loopy_msgs_py.conversions.pose import ns_to_stamp, pose_stamped_to_matrix, stamp_to_ns
+from loopy_msgs_py.conversions.pose import ns_to_stamp, pose_stamped_to_matrix, pose_to_matrix, stamp_to_ns
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
 
@@ -46,19 +46,16 @@ class MapperNode(Node):
         cfg.device = device
         self.session = MappingSession(cfg)
         self.images: dict[int, tuple] = {}        # stamp -> (rgb, depth, intrinsics), waiting for a pose
-        self.poses: dict[int, np.ndarray] = {}     # stamp -> T_wc in map
-        self.keyframes: set[int] = set()
-        self.seen_ready: set[int] = set()
-        self.last_done = -1
+        self.poses: dict[int, tuple[int, np.ndarray]] = {}     # stamp -> (submap id, T in the submap's frame)
         self.t_map = 0.0
+        self.pending_corrections: dict | None = None
         latched = topics.latched_qos()
         self.model_pub = self.create_publisher(PointCloud2, topics.ACTIVE_SUBMAP_MODEL, latched)
         self.dec_pub = self.create_publisher(Float32MultiArray, topics.ACTIVE_SUBMAP_DECODERS, latched)
         self.submap_pub = self.create_publisher(PointCloud2, topics.SUBMAP_CLOUDS, latched)
         self.map_pub = self.create_publisher(PointCloud2, topics.MAP_CLOUD, latched)
-        # keyframes first: when both are waiting, the executor serves subscriptions in creation order
-        self.create_subscription(PoseStamped, topics.KEYFRAMES, self._on_keyframe, topics.bag_qos())
-        self.create_subscription(PoseStamped, topics.POSE, self._on_pose, topics.bag_qos())
+        self.create_subscription(PoseStamped, topics.TRACKED_FRAMES, self._on_pose, topics.bag_qos())
+        self.create_subscription(PoseArray, topics.CORRECTIONS, self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame, hold=self.max_pending)
         self.get_logger().info(f'mapping on {device}, preset {cfg.preset}: every {cfg.mapping.every} frames, '
                                f'{cfg.mapping.iters} iterations x {cfg.mapping.pixels} pixels, window '
@@ -73,41 +70,49 @@ class MapperNode(Node):
 
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
-            self.poses[stamp_to_ns(msg.header.stamp)] = pose_stamped_to_matrix(msg)
-        except ValueError as exc:
-            self.get_logger().error(f'pose rejected: {exc}')
+            submap_id = int(msg.header.frame_id.rsplit('_', 1)[1])
+            self.poses[stamp_to_ns(msg.header.stamp)] = (submap_id, pose_stamped_to_matrix(msg))
+        except (ValueError, IndexError) as exc:
+            self.get_logger().error(f'tracked frame rejected ({msg.header.frame_id!r}): {exc}')
 
-    def _on_keyframe(self, msg: PoseStamped) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
-        if stamp <= self.last_done:
-            self.get_logger().error(f'global keyframe {stamp} arrived after its frame was mapped: the submap '
-                                    'starts at the next frame instead')
-            stamp = self.last_done + 1
-        self.keyframes.add(stamp)
+    def _on_corrections(self, msg: PoseArray) -> None:
+        """Loop closure: each submap moves rigidly (points and keyframes keep their submap coordinates)."""
+        try:
+            corr = {i: pose_to_matrix(p) for i, p in enumerate(msg.poses)}
+        except ValueError as exc:
+            self.get_logger().error(f'corrections rejected: {exc}')
+            return
+        self.pending_corrections = corr
+
+    def _apply_corrections(self) -> None:
+        corr, self.pending_corrections = self.pending_corrections, None
+        s = self.session.submaps
+        # submaps the loop closer has not seen yet follow their newest predecessor
+        full, last = {}, np.eye(4)
+        for sid in range(len(s.submaps)):
+            last = corr.get(sid, last)
+            full[sid] = last
+        if s.apply_corrections(full):
+            xyz, rgb = self.session.map_cloud()
+            self.map_pub.publish(xyz_rgb_to_cloud(xyz, rgb, self.map_frame, self.get_clock().now().to_msg()))
+            self.get_logger().info(f'loop-closure corrections applied to {len(full)} submaps; map republished')
 
     def run(self, spin_once) -> None:
         while True:
             spin_once(0.02)
+            if self.pending_corrections is not None:
+                self._apply_corrections()
             ready = sorted(set(self.images) & set(self.poses))
-            if not ready:
-                continue
-            stamp = ready[0]
-            if stamp not in self.seen_ready:       # one more spin, so a keyframe sent just before is in
-                self.seen_ready.add(stamp)
-                continue
-            self._process(stamp)
+            if ready:
+                self._process(ready[0])
 
     def _process(self, stamp: int) -> None:
         rgb, depth, intr = self.images.pop(stamp)
-        T_map = self.poses.pop(stamp)
-        self.seen_ready.discard(stamp)
-        new_submap = any(k <= stamp for k in self.keyframes)
-        self.keyframes = {k for k in self.keyframes if k > stamp}
+        submap_id, T_local = self.poses.pop(stamp)
         active = self.session.submaps.active
-        T_local = np.linalg.inv(active.correction) @ T_map if active is not None else T_map
+        new_submap = active is None or submap_id > active.id
         t0 = time.monotonic()
         info = self.session.add_frame(stamp, rgb, depth, intr, T_local, new_submap)
-        self.last_done = stamp
         if info is None:
             return
         self._publish_model(stamp)
@@ -129,6 +134,8 @@ class MapperNode(Node):
         self.map_pub.publish(xyz_rgb_to_cloud(xyz, rgb, self.map_frame, stamp))
 
     def finish(self) -> None:
+        if self.pending_corrections is not None:
+            self._apply_corrections()
         s = self.session
         self.get_logger().info(f'{s.frames} frames received, {s.mapped} mapped, {len(s.submaps.submaps)} submaps, '
                                f'{len(self.images)} frames without a pose, {self.input.rejected} rejected')

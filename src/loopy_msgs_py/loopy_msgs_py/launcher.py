@@ -130,9 +130,9 @@ def run(a) -> int:
         waits = [f'{topics.GROUND_TRUTH_POSE}=1']
         if present:
             waits += [f'{topics.COLOR_IMAGE}={len(present)}']
-        if has_tracker:    # the recorder (and the mapper) must hear the first pose and keyframe
-            readers = 1 + any(exe == 'mapper_node' for _, exe, _, _ in present)
-            waits += [f'{topics.POSE}={readers}', f'{topics.KEYFRAMES}={readers}']
+        if has_tracker:    # the recorder, mapper and loop closer must hear the first frame's messages
+            readers = 1 + sum(exe in ('mapper_node', 'loop_closer_node') for _, exe, _, _ in present)
+            waits += [f'{topics.POSE}=1', f'{topics.KEYFRAMES}=1', f'{topics.TRACKED_FRAMES}={readers}']
         player = group.start('player', [find_executable('bag_player_node'), '--ros-args',
                                         '-p', f'bag:={bag}', '-p', f'rate:={a.rate or 0.0}',
                                         '-p', f'start_offset:={float(a.start_offset)}',
@@ -165,11 +165,17 @@ def run(a) -> int:
         rc = 1
     finally:
         group.sample_memory()
+        # downstream first: the loop closer's final corrections reach the mapper and tracker, which are still
+        # running and republish the corrected map and path; the recorder, last, keeps all of it
+        order = ['player', 'loop_closer_node', 'mapper_node', 'tracker_node']
+        for name in order:
+            for c in group.children:
+                if c.name == name and c.proc.poll() is None:
+                    group.stop(c, a.stop_timeout)
+                    if name != 'player':
+                        time.sleep(a.settle)
         for c in group.children:
-            if c.name not in ('recorder',):
-                group.stop(c, a.stop_timeout)
-        for c in group.children:
-            if c.name == 'recorder':
+            if c.name not in order:
                 group.stop(c, a.stop_timeout)
     wall = time.monotonic() - t0
     metrics = collect_metrics(out, bag, wall, [exe for _, exe, _, _ in present], [exe for _, exe, _ in missing])
@@ -206,6 +212,8 @@ def main(argv=None) -> int:
     r.add_argument('--duration', type=float, default=0.0, help='replay only this many seconds (0: to the end)')
     r.add_argument('--no-loop-closure', action='store_true', help='do not start the loop closer')
     r.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or by pid)')
+    r.add_argument('--settle', type=float, default=2.0,
+                   help='seconds between stopping one node and the next, for their last messages to land')
     r.add_argument('--stop-timeout', type=float, default=120.0, help='seconds a node may take to save on exit')
     a = ap.parse_args(argv)
     return run(a)

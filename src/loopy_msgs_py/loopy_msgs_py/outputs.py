@@ -45,6 +45,11 @@ def extract_outputs(out: Path, bag: Path) -> dict:
         if rgb is not None:
             pc.colors = o3d.utility.Vector3dVector(rgb.astype(np.float64) / 255.0)
         o3d.io.write_point_cloud(str(out / 'map.ply'), pc)
+    status = {}
+    for msg in iter_bag(rec, {topics.LOOP_STATUS}):
+        status = {kv.key: kv.value for st in msg.decode().status for kv in st.values}
+    for key in ('loops_detected', 'loops_accepted', 'pgo_runs'):
+        m[key] = int(status.get(key, 0))
     submap_ids = {msg.decode().header.frame_id for msg in iter_bag(rec, {topics.SUBMAP_CLOUDS})}
     m['submaps'] = len(submap_ids)
     if traj.exists():

@@ -15,6 +15,7 @@ POSE = '/loopy/pose'
 ODOMETRY = '/loopy/odometry'
 PATH = '/loopy/path'
 KEYFRAMES = '/loopy/keyframes'
+TRACKED_FRAMES = '/loopy/tracked_frames'     # graph-internal: each frame's pose in its submap's frame
 ACTIVE_SUBMAP_MODEL = '/loopy/active_submap/model'
 ACTIVE_SUBMAP_DECODERS = '/loopy/active_submap/decoders'
 SUBMAP_CLOUDS = '/loopy/submaps/cloud'

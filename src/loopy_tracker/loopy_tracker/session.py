@@ -57,7 +57,7 @@ class TrackingSession:
         self.frames: list[TrackedFrame] = []
         self.submap_id = -1
         self.keyframe_local: np.ndarray | None = None
-        self.correction = np.eye(4)          # T_map<-active submap
+        self.corrections: dict[int, np.ndarray] = {}     # T_map<-submap from the loop closer
         self.schedule = MappingSchedule(cfg.mapping.every)
 
     def make_model(self, cloud_state: dict, decoder_arrays: dict, submap_id: int, stamp_ns: int) -> Model:
@@ -93,10 +93,26 @@ class TrackingSession:
             self.submap_id += 1
             self.keyframe_local = T.copy()
         mapping = self.schedule.step(new_submap)
-        f = TrackedFrame(k, stamp_ns, self.correction @ T, T, self.submap_id, new_submap, mapping, tracked, loss,
-                         valid)
+        f = TrackedFrame(k, stamp_ns, self.correction(self.submap_id) @ T, T, self.submap_id, new_submap, mapping,
+                         tracked, loss, valid)
         self.frames.append(f)
         return f
+
+    def correction(self, submap_id: int) -> np.ndarray:
+        """T_map<-submap; a submap the loop closer has not seen yet sits where its newest predecessor was put."""
+        known = [s for s in self.corrections if s <= submap_id]
+        return self.corrections[max(known)] if known else np.eye(4)
+
+    def apply_corrections(self, corrections: dict[int, np.ndarray]) -> bool:
+        """Absolute corrections, so the same message twice changes nothing; True if any pose moved."""
+        changed = any(sid not in self.corrections or not np.allclose(self.corrections[sid], T, atol=1e-9)
+                      for sid, T in corrections.items())
+        self.corrections = {sid: np.asarray(T, float).copy() for sid, T in corrections.items()}
+        return changed
+
+    def map_poses(self) -> list[np.ndarray]:
+        """Every frame's pose in map under the current corrections (the corrected path)."""
+        return [self.correction(f.submap_id) @ f.T_local for f in self.frames]
 
     def skip(self) -> None:
         """A frame was dropped: the motion prior must not relate the next frame to the one before it."""

@@ -2,7 +2,9 @@
 
 Subscribes: colour, depth, camera_info (synchronised; see loopy_msgs_py.rgbd_input), the active submap model
 (/loopy/active_submap/model + /decoders, latched). Publishes /loopy/pose (PoseStamped, the image stamp),
-/loopy/odometry, /loopy/path and /loopy/keyframes (PoseStamped per global keyframe, frame_id submap_<id>).
+/loopy/odometry, /loopy/path, /loopy/keyframes (PoseStamped per global keyframe, frame_id submap_<id>) and, for
+the mapper and loop closer, /loopy/tracked_frames (every frame's pose in its submap's frame, frame_id
+submap_<id>: one message says both where the frame is and which submap it belongs to).
 
 Live mode never waits for the mapper: it keeps the newest frame only (counting the ones it drops) and tracks
 against the last model. In lockstep (bag regression) it tracks every frame in order, waits for the model of
@@ -16,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Odometry, Path as PathMsg
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
@@ -26,7 +28,8 @@ from loopy_mapper.config import load_preset
 from loopy_msgs_py import topics
 from loopy_msgs_py.conversions import ConversionError
 from loopy_msgs_py.conversions.model import msg_to_cloud_state, multiarray_to_tensors
-from loopy_msgs_py.conversions.pose import matrices_to_path, matrix_to_odometry, matrix_to_pose_stamped, ns_to_stamp
+from loopy_msgs_py.conversions.pose import (matrices_to_path, matrix_to_odometry, matrix_to_pose_stamped, ns_to_stamp,
+                                           pose_to_matrix)
 from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
@@ -63,9 +66,11 @@ class TrackerNode(Node):
         self.odom_pub = self.create_publisher(Odometry, topics.ODOMETRY, 10)
         self.path_pub = self.create_publisher(PathMsg, topics.PATH, latched)
         self.kf_pub = self.create_publisher(PoseStamped, topics.KEYFRAMES, topics.bag_qos())
+        self.local_pub = self.create_publisher(PoseStamped, topics.TRACKED_FRAMES, topics.bag_qos())
         self.ack_pub = self.create_publisher(Header, d('ack_topic', topics.PLAYER_ACK), topics.bag_qos())
         self.create_subscription(PointCloud2, topics.ACTIVE_SUBMAP_MODEL, self._on_model_cloud, latched)
         self.create_subscription(Float32MultiArray, topics.ACTIVE_SUBMAP_DECODERS, self._on_decoders, latched)
+        self.create_subscription(PoseArray, topics.CORRECTIONS, self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame)
         self.t_track = 0.0
         self.get_logger().info(f'tracking on {self.device}, preset {cfg.preset}, init {cfg.tracking.init}, '
@@ -121,6 +126,21 @@ class TrackerNode(Node):
         if not self.lockstep:
             self.session.model = model
 
+    def _on_corrections(self, msg: PoseArray) -> None:
+        try:
+            corr = {i: pose_to_matrix(p) for i, p in enumerate(msg.poses)}
+        except ValueError as exc:
+            self.get_logger().error(f'corrections rejected: {exc}')
+            return
+        if self.session.apply_corrections(corr) and self.session.frames:
+            self.get_logger().info(f'loop-closure corrections for {len(corr)} submaps: path re-based')
+            self._publish_path(ns_to_stamp(self.session.frames[-1].stamp_ns))
+
+    def _publish_path(self, stamp) -> None:
+        frames = self.session.frames
+        self.path_pub.publish(matrices_to_path([x.stamp_ns * 1e-9 for x in frames], self.session.map_poses(),
+                                               self.map_frame, stamp))
+
     # --- main loop ---------------------------------------------------------------------------------------
     def _model_ready(self) -> bool:
         """Lockstep: track against exactly the model of the last frame mapped before this one (less the
@@ -159,11 +179,10 @@ class TrackerNode(Node):
             kf = matrix_to_pose_stamped(f.T_local, stamp, topics.submap_frame(f.submap_id))
             self.kf_pub.publish(kf)
             self.get_logger().info(f'frame {f.index}: global keyframe, submap {f.submap_id}')
+        self.local_pub.publish(matrix_to_pose_stamped(f.T_local, stamp, topics.submap_frame(f.submap_id)))
         self.pose_pub.publish(matrix_to_pose_stamped(f.T_wc, stamp, self.map_frame))
         self.odom_pub.publish(matrix_to_odometry(f.T_wc, stamp, self.map_frame, self.camera_frame))
-        frames = self.session.frames
-        self.path_pub.publish(matrices_to_path([x.stamp_ns * 1e-9 for x in frames], [x.T_wc for x in frames],
-                                               self.map_frame, stamp))
+        self._publish_path(stamp)
         if self.lockstep:
             self.ack_pub.publish(Header(stamp=stamp))
         if not f.tracked and f.index > 0:
@@ -180,7 +199,7 @@ class TrackerNode(Node):
         if self.output_dir and frames:
             out = Path(self.output_dir) / 'tracker'
             out.mkdir(parents=True, exist_ok=True)
-            write_tum_trajectory(out / 'trajectory.txt', [x.stamp_ns * 1e-9 for x in frames], [x.T_wc for x in frames])
+            write_tum_trajectory(out / 'trajectory.txt', [x.stamp_ns * 1e-9 for x in frames], self.session.map_poses())
             self.get_logger().info(f'trajectory saved to {out / "trajectory.txt"}')
 
 

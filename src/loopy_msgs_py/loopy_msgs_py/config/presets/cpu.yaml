@@ -13,8 +13,8 @@
     tracking_init: odometry
     tracking_iters: 15
     lockstep_model_lag: 4
-    tracking_lr: 0.004
-    tracking_lr_trans: 0.004
+    tracking_lr: 0.001
+    tracking_lr_trans: 0.001
     mapping_iters: 30
     mapping_first_iters: 200
     tracking_pixels: 1000

@@ -1,0 +1,90 @@
+"""Loop edge constraints: coarse FPFH + RANSAC on downsampled submap surfaces, then point-to-plane ICP at
+full resolution, the edge's information matrix, and the prefilter of the paper's supplementary."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+REG = o3d.pipelines.registration
+
+
+@dataclass
+class RegistrationConfig:
+    voxel: float = 0.05                 # FPFH / RANSAC downsampling (m)
+    ransac_distance: float = 0.075      # 1.5 x voxel
+    ransac_iterations: int = 50000      # the supplementary: 50K / 0.95 loses little against 10M / 0.99999
+    ransac_confidence: float = 0.95
+    edge_length: float = 0.9
+    icp_distance: float = 0.05          # epsilon of the paper's correspondence sets
+    icp_iterations: int = 30
+    min_fitness: float = 0.05           # below this the result is degenerate (no overlap) and dropped
+    min_correspondences: int = 100
+    seed: int = 0
+
+
+@dataclass
+class Constraint:
+    source: int                         # submap ids
+    target: int
+    transformation: np.ndarray          # source frame -> target frame
+    information: np.ndarray             # 6x6
+    fitness: float                      # inlier correspondences / points in the target
+    rmse: float
+
+    @property
+    def translation(self) -> float:
+        return float(np.linalg.norm(self.transformation[:3, 3]))
+
+
+def _features(pcd: o3d.geometry.PointCloud, voxel: float):
+    down = pcd.voxel_down_sample(voxel)
+    down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
+    fpfh = REG.compute_fpfh_feature(down, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100))
+    return down, fpfh
+
+
+def register(source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud, source_id: int, target_id: int,
+             cfg: RegistrationConfig = RegistrationConfig(), init: np.ndarray | None = None) -> Constraint | None:
+    """T mapping ``source`` onto ``target`` (both in their own submap frames), or None when degenerate."""
+    if len(source.points) < cfg.min_correspondences or len(target.points) < cfg.min_correspondences:
+        return None
+    o3d.utility.random.seed(cfg.seed)
+    src_down, src_f = _features(source, cfg.voxel)
+    tgt_down, tgt_f = _features(target, cfg.voxel)
+    coarse = REG.registration_ransac_based_on_feature_matching(
+        src_down, tgt_down, src_f, tgt_f, True, cfg.ransac_distance,
+        REG.TransformationEstimationPointToPoint(False), 3,
+        [REG.CorrespondenceCheckerBasedOnEdgeLength(cfg.edge_length),
+         REG.CorrespondenceCheckerBasedOnDistance(cfg.ransac_distance)],
+        REG.RANSACConvergenceCriteria(cfg.ransac_iterations, cfg.ransac_confidence))
+    start = coarse.transformation if coarse.fitness > 0 or init is None else init
+    if not target.has_normals():
+        target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.05, max_nn=30))
+    fine = REG.registration_icp(source, target, cfg.icp_distance, start, REG.TransformationEstimationPointToPlane(),
+                                REG.ICPConvergenceCriteria(max_iteration=cfg.icp_iterations))
+    T = np.asarray(fine.transformation)
+    n_corr = len(fine.correspondence_set)
+    fitness = n_corr / max(len(target.points), 1)
+    if not np.all(np.isfinite(T)) or n_corr < cfg.min_correspondences or fitness < cfg.min_fitness:
+        return None
+    info = REG.get_information_matrix_from_point_clouds(source, target, cfg.icp_distance, T)
+    if not np.all(np.isfinite(info)) or np.linalg.matrix_rank(info) < 6:
+        return None
+    return Constraint(source_id, target_id, T, np.asarray(info), fitness, float(fine.inlier_rmse))
+
+
+def prefilter(loops: list[Constraint], sigma_min: float, f_min: float) -> list[Constraint]:
+    """The supplementary's prefilter: keep loops with fitness >= f_min, then drop the largest translation
+    magnitudes (by decreasing percentile) until the remaining magnitudes' std is below sigma_min."""
+    kept = [c for c in loops if c.fitness >= f_min]
+    if len(kept) < 2:
+        return kept
+    mags = np.array([c.translation for c in kept])
+    for pct in range(100, 0, -5):
+        t_min = np.percentile(mags, pct)
+        inside = mags <= t_min
+        if inside.sum() <= 1 or mags[inside].std() < sigma_min:
+            return [c for c, ok in zip(kept, inside) if ok]
+    return []

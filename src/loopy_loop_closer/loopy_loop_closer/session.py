@@ -1,0 +1,250 @@
+"""The loop closer's state over a stream (ROS-free): per-submap surfaces, the BoW database, asynchronous
+registrations and the pose graph. The node feeds it tracked frames and publishes what ``poll`` returns.
+
+When a frame of a new submap arrives, the previous submap is complete: its surface is extracted, its
+global keyframe queries the BoW database (top K, above its own s_min, at least ``min_gap`` submaps back),
+and the registrations (odometry edge to its predecessor, loop edges to the candidates) go to a worker pool,
+so frame callbacks never wait for them. Whenever new edges are in, the pose graph runs again.
+"""
+from __future__ import annotations
+
+import json
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+
+from loopy_msgs_py.camera_model import Intrinsics
+
+from .place_recognition import PlaceRecognizer
+from .pose_graph import PGOResult, SubmapPoseGraph
+from .registration import Constraint, RegistrationConfig, prefilter, register
+from .submap_surface import SubmapSurface
+from .vocabulary import Vocabulary
+
+
+@dataclass
+class LoopClosureConfig:
+    top_k: int = 4
+    min_gap: int = 2
+    prefilter: bool = False
+    sigma_min: float = 0.15
+    f_min: float = 0.1
+    l_min: float = 0.25
+    loop_lambda: float = 5.0
+    voxel_size: float = 5.0 / 512
+    truncation: float = 0.04
+    workers: int = 1
+    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
+
+    ALIASES = {'bow_top_k': 'top_k', 'min_submap_gap': 'min_gap', 'prefilter': 'prefilter', 'sigma_min': 'sigma_min',
+               'f_min': 'f_min', 'l_min': 'l_min', 'loop_lambda': 'loop_lambda', 'tsdf_voxel_m': 'voxel_size',
+               'tsdf_truncation_m': 'truncation', 'registration_workers': 'workers'}
+    REGISTRATION_ALIASES = {'ransac_iterations': 'ransac_iterations', 'ransac_confidence': 'ransac_confidence',
+                            'fpfh_voxel_m': 'voxel'}
+
+    @staticmethod
+    def from_params(params: dict) -> 'LoopClosureConfig':
+        cfg = LoopClosureConfig()
+        for key, value in params.items():
+            if key in LoopClosureConfig.ALIASES:
+                name = LoopClosureConfig.ALIASES[key]
+                current = getattr(cfg, name)
+                setattr(cfg, name, (str(value).lower() == 'true') if isinstance(current, bool) else type(current)(value))
+            elif key in LoopClosureConfig.REGISTRATION_ALIASES:
+                name = LoopClosureConfig.REGISTRATION_ALIASES[key]
+                setattr(cfg.registration, name, type(getattr(cfg.registration, name))(value))
+        if cfg.top_k < 1 or cfg.min_gap < 1 or not 0 <= cfg.l_min <= 1:
+            raise ValueError(f'bad loop closure parameters: top_k {cfg.top_k}, min_gap {cfg.min_gap}, l_min {cfg.l_min}')
+        return cfg
+
+
+@dataclass
+class SubmapRecord:
+    id: int
+    keyframe_T: np.ndarray                     # global keyframe pose in the submap's frame
+    surface: SubmapSurface | None
+    cloud: o3d.geometry.PointCloud | None = None   # extracted when complete
+
+
+@dataclass
+class Stats:
+    loops_detected: int = 0                    # BoW candidates that passed s_min and the gap
+    loops_registered: int = 0                  # candidates whose registration was not degenerate
+    loops_accepted: int = 0                    # loop edges kept by the prefilter and the line process
+    pgo_runs: int = 0
+    registration_s: list = field(default_factory=list)
+    pgo_s: list = field(default_factory=list)
+
+
+class LoopCloserSession:
+    def __init__(self, cfg: LoopClosureConfig, vocabulary: Vocabulary, state_dir: Path | None = None):
+        self.cfg = cfg
+        self.places = PlaceRecognizer(vocabulary, cfg.top_k, cfg.min_gap)
+        self.graph = SubmapPoseGraph(cfg.l_min, cfg.loop_lambda, cfg.registration.icp_distance)
+        self.submaps: dict[int, SubmapRecord] = {}
+        self.active: int | None = None
+        self.pool = ThreadPoolExecutor(max(cfg.workers, 1), thread_name_prefix='registration')
+        self.pending: list[Future] = []
+        self.dirty = False
+        self.stats = Stats()
+        self.result: PGOResult | None = None
+        self.corrections: dict[int, np.ndarray] = {}
+        self.loop_pairs: set[tuple[int, int]] = set()
+        self.state_dir = state_dir
+        if state_dir is not None:
+            self._load_state()
+
+    # --- frames ------------------------------------------------------------------------------------------
+    def add_frame(self, submap_id: int, T_local: np.ndarray, rgb: np.ndarray, depth: np.ndarray,
+                  intr: Intrinsics) -> None:
+        if submap_id in self.submaps and self.submaps[submap_id].surface is None:
+            return                                  # restored from disk as complete
+        if self.active is None or submap_id > self.active:
+            if self.active is not None:
+                self.complete(self.active)
+            self.active = submap_id
+            self.submaps[submap_id] = SubmapRecord(submap_id, T_local.copy(),
+                                                   SubmapSurface(self.cfg.voxel_size, self.cfg.truncation))
+            self.places.add_keyframe(submap_id, rgb)
+        elif submap_id < self.active:
+            return                                  # a late frame of a completed submap
+        else:
+            self.places.observe_frame(submap_id, rgb)
+        self.submaps[submap_id].surface.integrate(depth, rgb, intr, T_local)
+
+    def complete(self, sid: int) -> None:
+        """Submap ``sid`` will get no more frames: extract its surface and queue its registrations."""
+        rec = self.submaps[sid]
+        if rec.surface is None:
+            return
+        rec.cloud = rec.surface.point_cloud()
+        rec.surface = None                          # the TSDF is no longer needed
+        self._save_submap(rec)
+        prev = self.submaps.get(sid - 1)
+        if prev is not None and prev.cloud is not None:
+            self.pending.append(self.pool.submit(self._register, sid, sid - 1, 'odometry'))
+        for cand in self.places.query(sid):
+            if (sid, cand.match) in self.loop_pairs or self.submaps.get(cand.match) is None:
+                continue
+            self.loop_pairs.add((sid, cand.match))
+            self.stats.loops_detected += 1
+            self.pending.append(self.pool.submit(self._register, sid, cand.match, 'loop'))
+
+    def _register(self, source: int, target: int, kind: str):
+        t0 = time.monotonic()
+        c = register(self.submaps[source].cloud, self.submaps[target].cloud, source, target, self.cfg.registration)
+        return kind, c, time.monotonic() - t0
+
+    # --- results -----------------------------------------------------------------------------------------
+    def poll(self, wait: bool = False) -> dict[int, np.ndarray] | None:
+        """Collect finished registrations; run the pose graph if new edges came in. New corrections or None."""
+        done = [f for f in self.pending if wait or f.done()]
+        for f in done:
+            self.pending.remove(f)
+            kind, c, seconds = f.result()
+            self.stats.registration_s.append(seconds)
+            if c is None:
+                continue
+            if kind == 'odometry':
+                self.graph.add_odometry(c)
+            else:
+                self.stats.loops_registered += 1
+                self.graph.add_loop(c)
+            self._save_constraint(kind, c)
+            self.dirty = True
+        if not self.dirty or not self.graph.loops:
+            return None
+        self.dirty = False
+        return self.optimize()
+
+    def optimize(self) -> dict[int, np.ndarray]:
+        loops = self.graph.loops
+        if self.cfg.prefilter:
+            loops = prefilter(loops, self.cfg.sigma_min, self.cfg.f_min)
+        t0 = time.monotonic()
+        self.result = self.graph.optimize(loops)
+        self.stats.pgo_s.append(time.monotonic() - t0)
+        self.stats.pgo_runs += 1
+        self.stats.loops_accepted = len(self.result.accepted)
+        self.corrections = self.result.corrections
+        return self.corrections
+
+    def all_corrections(self, upto: int) -> dict[int, np.ndarray]:
+        """A correction for every submap id up to ``upto``: submaps newer than the graph's last node carry
+        the correction of the newest one before them (they started in its frame)."""
+        out, last = {}, np.eye(4)
+        for sid in range(upto + 1):
+            last = self.corrections.get(sid, last)
+            out[sid] = last
+        return out
+
+    def finish(self) -> dict[int, np.ndarray] | None:
+        """End of capture: complete the active submap, wait for its registrations, optimise once more."""
+        if self.active is not None:
+            self.complete(self.active)
+        result = self.poll(wait=True)
+        self.pool.shutdown(wait=True)
+        return result
+
+    def status(self) -> dict:
+        s = asdict(self.stats)
+        s['registration_s'] = round(float(np.mean(s['registration_s'])), 3) if s['registration_s'] else 0.0
+        s['pgo_s'] = round(float(np.mean(s['pgo_s'])), 4) if s['pgo_s'] else 0.0
+        s.update(submaps=len(self.submaps), pending_registrations=len(self.pending))
+        return s
+
+    # --- on-disk state (restart) -------------------------------------------------------------------------
+    def _save_submap(self, rec: SubmapRecord) -> None:
+        if self.state_dir is None:
+            return
+        d = self.state_dir / f'submap_{rec.id:03d}'
+        d.mkdir(parents=True, exist_ok=True)
+        o3d.io.write_point_cloud(str(d / 'surface.ply'), rec.cloud)
+        entry = self.places.entries[rec.id]
+        words = np.array(list(entry.bow.keys()), np.int64)
+        np.savez(d / 'keyframe.npz', keyframe_T=rec.keyframe_T, s_min=entry.s_min, words=words,
+                 values=np.array([entry.bow[int(w)] for w in words], np.float64))
+
+    def _save_constraint(self, kind: str, c: Constraint) -> None:
+        if self.state_dir is None:
+            return
+        self.state_dir.mkdir(parents=True, exist_ok=True)
+        np.savez(self.state_dir / f'{kind}_{c.source:03d}_{c.target:03d}.npz', source=c.source, target=c.target,
+                 transformation=c.transformation, information=c.information, fitness=c.fitness, rmse=c.rmse)
+        (self.state_dir / 'stats.json').write_text(json.dumps(self.status()) + '\n')
+
+    def _load_state(self) -> None:
+        """Rebuild from what an earlier run of this node saved: completed submaps, BoW entries, edges."""
+        from .place_recognition import PlaceEntry
+        if not self.state_dir.exists():
+            return
+        for d in sorted(self.state_dir.glob('submap_*')):
+            sid = int(d.name.split('_')[1])
+            with np.load(d / 'keyframe.npz', allow_pickle=False) as z:
+                bow = {int(w): float(v) for w, v in zip(z['words'], z['values'])}
+                self.places.entries[sid] = PlaceEntry(sid, bow, float(z['s_min']))
+                T = z['keyframe_T']
+            self.submaps[sid] = SubmapRecord(sid, T, None, o3d.io.read_point_cloud(str(d / 'surface.ply')))
+        for f in sorted(self.state_dir.glob('*_*_*.npz')):
+            kind = f.name.split('_')[0]
+            with np.load(f, allow_pickle=False) as z:
+                c = Constraint(int(z['source']), int(z['target']), z['transformation'], z['information'],
+                               float(z['fitness']), float(z['rmse']))
+            if kind == 'odometry':
+                self.graph.add_odometry(c)
+            else:
+                self.graph.add_loop(c)
+                self.loop_pairs.add((c.source, c.target))
+        stats = self.state_dir / 'stats.json'
+        if stats.exists():
+            s = json.loads(stats.read_text())
+            self.stats.loops_detected = s.get('loops_detected', 0)
+            self.stats.loops_registered = s.get('loops_registered', 0)
+            self.stats.pgo_runs = s.get('pgo_runs', 0)
+        if self.submaps:
+            self.active = max(self.submaps)
+        self.dirty = bool(self.graph.loops)

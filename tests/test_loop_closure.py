@@ -1,0 +1,119 @@
+"""Loop closure's ROS-free parts: vocabulary, place recognition, registration, prefilter, robust PGO."""
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from loopy_loop_closer.place_recognition import PlaceRecognizer, orb_descriptors
+from loopy_loop_closer.pose_graph import SubmapPoseGraph
+from loopy_loop_closer.registration import Constraint, RegistrationConfig, prefilter, register
+from loopy_loop_closer.submap_surface import SubmapSurface
+from loopy_loop_closer.vocabulary import Vocabulary
+from loopy_msgs_py.synthetic.generate import SequenceSpec
+from loopy_msgs_py.synthetic.renderer import RoomRenderer
+from loopy_msgs_py.synthetic.room import build_room
+from loopy_msgs_py.synthetic.trajectory import loop_trajectory
+
+
+def pose(t=(0, 0, 0), rotvec_deg=(0, 0, 0)):
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(np.radians(rotvec_deg)).as_matrix()
+    T[:3, 3] = t
+    return T
+
+
+@pytest.fixture(scope='module')
+def room():
+    """A generated room the shipped vocabulary was not trained on (its seeds are 201-204)."""
+    spec = SequenceSpec()
+    return RoomRenderer(build_room(7), spec.intrinsics()), loop_trajectory(300, seed=7), spec.intrinsics()
+
+
+def test_bow_ranks_the_true_revisit_first(room):
+    rend, P, _ = room
+    places = PlaceRecognizer(Vocabulary.load(), top_k=4, min_gap=2)
+    for sid, k in enumerate((0, 60, 120, 180, 240)):
+        places.add_keyframe(sid, rend.render(P[k])[0])
+    revisit = rend.render(P[0] @ pose((0.05, 0.0, -0.08), (0, 4, 0)))[0]      # back near the start
+    places.add_keyframe(9, revisit)
+    places.entries[9].s_min = 0.0
+    ranked = places.query(9)
+    assert [c.match for c in ranked][0] == 0
+    assert ranked[0].score > 1.3 * ranked[1].score
+    # s_min: a candidate must beat the lowest score between the keyframe and its own submap's frames
+    places.entries[9].s_min = 1.0
+    assert places.query(9) == []
+    places.entries[9].s_min = 0.0
+    places.min_gap = 10
+    assert all(9 - c.match >= 10 for c in places.query(9))
+
+
+def test_vocabulary_train_lookup_and_dbow2_text_round_trip(tmp_path, room):
+    rend, P, _ = room
+    per_image = [orb_descriptors(rend.render(P[k])[0]) for k in (0, 50, 100, 150)]
+    voc = Vocabulary.train(per_image, k=4, depth=3, seed=1)
+    assert 4 < voc.words <= 64
+    v = voc.transform(per_image[0])
+    assert abs(sum(v.values()) - 1) < 1e-9 and Vocabulary.score(v, v) == pytest.approx(1.0)
+    assert Vocabulary.score(v, voc.transform(per_image[2])) < 0.9
+    voc.save_dbow2_text(tmp_path / 'voc.txt')
+    back = Vocabulary.load(tmp_path / 'voc.txt')
+    assert np.array_equal(back.lookup(per_image[1]), voc.lookup(per_image[1]))
+    assert np.allclose(back.weights, voc.weights, atol=1e-6)
+    (tmp_path / 'bad.txt').write_text('10 6 0 0\n0 1 1 2 3\n')
+    with pytest.raises(ValueError, match='expected'):
+        Vocabulary.load(tmp_path / 'bad.txt')
+
+
+def surface(rend, intr, poses, offset=np.eye(4)):
+    s = SubmapSurface()
+    for T in poses:
+        rgb, depth, _ = rend.render(T)
+        s.integrate(depth, rgb, intr, offset @ T)
+    return s.point_cloud()
+
+
+def test_registration_recovers_a_known_drift_between_two_submap_surfaces(room):
+    rend, P, intr = room
+    drift = pose((0.12, -0.04, 0.08), (1.0, 4.0, -2.0))
+    src = surface(rend, intr, P[0:12:4])                 # submap s in the true frame
+    tgt = surface(rend, intr, P[4:16:4], drift)          # submap t mapped in a drifted frame
+    assert len(src.points) > 5000
+    c = register(src, tgt, 5, 0, RegistrationConfig())
+    assert c is not None and c.fitness > 0.3
+    err = np.linalg.inv(drift) @ c.transformation
+    assert np.linalg.norm(err[:3, 3]) < 0.02
+    assert np.degrees(Rotation.from_matrix(err[:3, :3]).magnitude()) < 1.0
+    assert np.all(np.linalg.eigvalsh(c.information) > 0)
+    far = surface(rend, intr, [P[150]])                  # the other side of the room: no overlap
+    bad = register(src, far, 5, 1, RegistrationConfig())
+    assert bad is None or bad.fitness < 0.3
+
+
+def constraint(s, t, T, fitness=0.5, weight=1000.0):
+    return Constraint(s, t, T, np.eye(6) * weight, fitness, 0.01)
+
+
+def test_prefilter_drops_the_outlier_translation_and_low_fitness():
+    loops = [constraint(5, 0, pose((0.05, 0, 0))), constraint(6, 1, pose((0.0, 0.08, 0))),
+             constraint(7, 2, pose((0.06, 0.02, 0))), constraint(8, 3, pose((1.2, 0.5, 0))),
+             constraint(9, 4, pose((0.05, 0, 0)), fitness=0.02)]
+    kept = prefilter(loops, sigma_min=0.15, f_min=0.1)
+    assert [(c.source, c.target) for c in kept] == [(5, 0), (6, 1), (7, 2)]
+
+
+def test_pgo_rejects_a_wrong_loop_edge_and_recovers_the_true_corrections():
+    true = {s: pose((0.02 * s, -0.01 * s, 0.015 * s), (0, 0.8 * s, 0.3 * s)) for s in range(8)}
+    g = SubmapPoseGraph(l_min=0.25, loop_lambda=5.0)
+    for s in range(1, 8):     # identity odometry (a submap starts in its predecessor's frame), weak
+        g.add_odometry(constraint(s - 1, s, np.eye(4), weight=1.0))
+    for s in range(3, 8):     # good loops: T_st = C_t^-1 C_s
+        g.add_loop(constraint(s, 0, np.linalg.inv(true[0]) @ true[s]))
+    wrong = constraint(6, 2, pose((0.9, 0.4, -0.3), (0, 25, 0)))
+    g.add_loop(wrong)
+    r = g.optimize()
+    assert (6, 2) in {(c.source, c.target) for c in r.rejected}
+    assert len(r.accepted) == 5
+    for s, T in true.items():
+        err = np.linalg.inv(T) @ r.corrections[s]
+        assert np.linalg.norm(err[:3, 3]) < 0.01, s
+        assert np.degrees(Rotation.from_matrix(err[:3, :3]).magnitude()) < 0.5, s
