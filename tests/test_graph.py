@@ -1,6 +1,7 @@
 """The live graph end to end: tracker, mapper, player and recorder as separate processes on real DDS."""
 import json
 import os
+import re
 
 import numpy as np
 import open3d as o3d
@@ -45,3 +46,35 @@ def test_graph_on_the_first_second_of_the_bundled_bag(tmp_path, ros_env):
     saved = json.loads((out / 'mapper' / 'submaps.json').read_text())
     assert saved['frames'] == n and len(saved['submaps']) == m['submaps']
     assert len(read_tum_trajectory(out / 'tracker' / 'trajectory.txt')[0]) == n
+
+
+def test_loop_closer_killed_mid_run_is_restarted_and_resumes(tmp_path, ros_env):
+    """SIGKILL (no chance to save) once it has completed submaps: the launcher restarts it, it reloads its
+    on-disk state, and the rest of the graph never stops."""
+    import signal
+    import subprocess
+    import time
+
+    from conftest import VENV_BIN
+    out = tmp_path / 'out'
+    proc = subprocess.Popen([str(VENV_BIN / 'loopy-slam'), 'run', '--bag', str(BUNDLED_BAG), '--preset', 'cpu',
+                             '--out', str(out), '--duration', '2.5', '--domain-id', ros_env['ROS_DOMAIN_ID']],
+                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    state = out / 'loop_closer'
+    deadline = time.monotonic() + 600
+    while time.monotonic() < deadline and len(list(state.glob('submap_*/surface.ply'))) < 2:
+        time.sleep(0.5)
+    saved_before = len(list(state.glob('submap_*/surface.ply')))
+    assert saved_before >= 2, 'the loop closer never completed two submaps'
+    pid = json.loads((out / 'logs' / 'pids.json').read_text())['loop_closer_node']
+    os.kill(pid, signal.SIGKILL)
+    stdout, _ = proc.communicate(timeout=900)
+    assert proc.returncode == 0, stdout
+    assert 'loop_closer_node exited with code -9; restarting it' in stdout
+    m = json.loads((out / 'metrics.json').read_text())
+    assert m['respawns'] == {'loop_closer_node': 1}
+    assert m['frames_tracked'] == m['frames_in'] == 76
+    log = (out / 'logs' / 'loop_closer_node.log').read_text()
+    restored = re.search(r'restored (\d+) submaps', log)
+    assert restored and int(restored.group(1)) >= saved_before
+    assert len(list(state.glob('submap_*/surface.ply'))) > saved_before       # it went on after the restart

@@ -38,21 +38,39 @@ class Constraint:
         return float(np.linalg.norm(self.transformation[:3, 3]))
 
 
-def _features(pcd: o3d.geometry.PointCloud, voxel: float):
-    down = pcd.voxel_down_sample(voxel)
-    down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
-    fpfh = REG.compute_fpfh_feature(down, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100))
-    return down, fpfh
+@dataclass
+class Surface:
+    """A submap surface ready for registration: full-resolution points with normals, and the downsampled
+    points with their FPFH features (computed once per submap, reused by every pair it is in)."""
+    cloud: o3d.geometry.PointCloud
+    down: o3d.geometry.PointCloud
+    fpfh: object
+
+    @staticmethod
+    def of(cloud: o3d.geometry.PointCloud, voxel: float = RegistrationConfig.voxel) -> 'Surface':
+        if len(cloud.points) < RegistrationConfig.min_correspondences:
+            return Surface(cloud, cloud, None)            # too small to register; register() says None
+        if not cloud.has_normals():
+            cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.05, max_nn=30))
+        down = cloud.voxel_down_sample(voxel)
+        down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
+        fpfh = REG.compute_fpfh_feature(down, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100))
+        return Surface(cloud, down, fpfh)
 
 
-def register(source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud, source_id: int, target_id: int,
-             cfg: RegistrationConfig = RegistrationConfig(), init: np.ndarray | None = None) -> Constraint | None:
+def register(source: Surface | o3d.geometry.PointCloud, target: Surface | o3d.geometry.PointCloud,
+             source_id: int, target_id: int, cfg: RegistrationConfig = RegistrationConfig(),
+             init: np.ndarray | None = None) -> Constraint | None:
     """T mapping ``source`` onto ``target`` (both in their own submap frames), or None when degenerate."""
-    if len(source.points) < cfg.min_correspondences or len(target.points) < cfg.min_correspondences:
+    if not isinstance(source, Surface):
+        source = Surface.of(source, cfg.voxel) if len(source.points) >= cfg.min_correspondences else None
+    if not isinstance(target, Surface):
+        target = Surface.of(target, cfg.voxel) if len(target.points) >= cfg.min_correspondences else None
+    if source is None or target is None or min(len(source.cloud.points), len(target.cloud.points)) < \
+            cfg.min_correspondences:
         return None
     o3d.utility.random.seed(cfg.seed)
-    src_down, src_f = _features(source, cfg.voxel)
-    tgt_down, tgt_f = _features(target, cfg.voxel)
+    src_down, src_f, tgt_down, tgt_f = source.down, source.fpfh, target.down, target.fpfh
     coarse = REG.registration_ransac_based_on_feature_matching(
         src_down, tgt_down, src_f, tgt_f, True, cfg.ransac_distance,
         REG.TransformationEstimationPointToPoint(False), 3,
@@ -60,8 +78,7 @@ def register(source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud, s
          REG.CorrespondenceCheckerBasedOnDistance(cfg.ransac_distance)],
         REG.RANSACConvergenceCriteria(cfg.ransac_iterations, cfg.ransac_confidence))
     start = coarse.transformation if coarse.fitness > 0 or init is None else init
-    if not target.has_normals():
-        target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.05, max_nn=30))
+    source, target = source.cloud, target.cloud
     fine = REG.registration_icp(source, target, cfg.icp_distance, start, REG.TransformationEstimationPointToPlane(),
                                 REG.ICPConvergenceCriteria(max_iteration=cfg.icp_iterations))
     T = np.asarray(fine.transformation)

@@ -21,7 +21,7 @@ from loopy_msgs_py.camera_model import Intrinsics
 
 from .place_recognition import PlaceRecognizer
 from .pose_graph import PGOResult, SubmapPoseGraph
-from .registration import Constraint, RegistrationConfig, prefilter, register
+from .registration import Constraint, RegistrationConfig, Surface, prefilter, register
 from .submap_surface import SubmapSurface
 from .vocabulary import Vocabulary
 
@@ -68,6 +68,7 @@ class SubmapRecord:
     keyframe_T: np.ndarray                     # global keyframe pose in the submap's frame
     surface: SubmapSurface | None
     cloud: o3d.geometry.PointCloud | None = None   # extracted when complete
+    features: Surface | None = None                # FPFH etc., made by the first registration that needs them
 
 
 @dataclass
@@ -134,9 +135,15 @@ class LoopCloserSession:
             self.stats.loops_detected += 1
             self.pending.append(self.pool.submit(self._register, sid, cand.match, 'loop'))
 
+    def _surface(self, sid: int) -> Surface:
+        rec = self.submaps[sid]
+        if rec.features is None:          # two workers may both compute it; either result serves
+            rec.features = Surface.of(rec.cloud, self.cfg.registration.voxel)
+        return rec.features
+
     def _register(self, source: int, target: int, kind: str):
         t0 = time.monotonic()
-        c = register(self.submaps[source].cloud, self.submaps[target].cloud, source, target, self.cfg.registration)
+        c = register(self._surface(source), self._surface(target), source, target, self.cfg.registration)
         return kind, c, time.monotonic() - t0
 
     # --- results -----------------------------------------------------------------------------------------

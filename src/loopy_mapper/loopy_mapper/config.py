@@ -71,6 +71,11 @@ class MappingConfig:
     lr_color_decoder: float = 0.005
     lr_pe: float = 0.005
     pool_factor: int = 4             # neighbours are precomputed for pool_factor * pixels rays per frame
+    # end of capture (the paper gives no numbers for the refinement: a window of all global keyframes and
+    # more iterations than a mapping step, here the first frame's budget)
+    refine_iters: int = 1500
+    mesh_voxel: float = 0.01         # m, TSDF fusion of the final renders
+    mesh_every: int = 5              # render every Nth frame of the trajectory for the mesh and PSNR
 
 
 @dataclass
@@ -88,7 +93,8 @@ class SlamConfig:
         'map_every': ('mapping', 'every'), 'keyframe_every': ('mapping', 'keyframe_every'),
         'mapping_window': ('mapping', 'window'), 'mapping_iters': ('mapping', 'iters'),
         'mapping_first_iters': ('mapping', 'first_iters'), 'mapping_pixels': ('mapping', 'pixels'),
-        'lambda_m': ('mapping', 'lambda_m'), 'tracking_iters': ('tracking', 'iters'),
+        'lambda_m': ('mapping', 'lambda_m'), 'refine_iters': ('mapping', 'refine_iters'),
+        'mesh_voxel_m': ('mapping', 'mesh_voxel'), 'mesh_every': ('mapping', 'mesh_every'), 'tracking_iters': ('tracking', 'iters'),
         'tracking_pixels': ('tracking', 'pixels'), 'tracking_pixel_sampling': ('tracking', 'pixel_sampling'),
         'tracking_gradient_pool': ('tracking', 'gradient_pool'), 'lambda_t': ('tracking', 'lambda_t'),
         'dynamic_resolution': ('points', 'dynamic_resolution'),

@@ -5,12 +5,18 @@ submap's frame, frame_id submap_<id>; joined with the images by stamp; a new id 
 submap model for the tracker (/loopy/active_submap/model as PointCloud2 with multi-count feature fields,
 /loopy/active_submap/decoders as Float32MultiArray; latched), the active submap's coloured cloud
 (/loopy/submaps/cloud, frame submap_<id>) and the assembled map (/loopy/map, frame map, latched).
-On shutdown it saves the submaps and decoders (safetensors) and map.ply under output_dir/mapper.
+Services (std_srvs/Trigger): ~/finalize (end of capture: feature fusion, refinement, renders, mesh; the
+response message is the JSON of its figures), ~/save_map (mesh.ply, map.ply, trajectory.txt and the model as
+safetensors to the ``save_dir`` parameter, default output_dir/mapper), ~/reset (drop every submap).
+On shutdown it saves what it holds the same way.
 """
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
+
+import cv2
 
 import numpy as np
 import open3d as o3d
@@ -19,10 +25,12 @@ from geometry_msgs.msg import PoseArray, PoseStamped
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray
+from std_srvs.srv import Trigger
 
 from loopy_msgs_py import topics
 from loopy_msgs_py.conversions.model import cloud_state_to_msg, tensors_to_multiarray
 from loopy_msgs_py.conversions.pointcloud import xyz_rgb_to_cloud
+from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
 from loopy_msgs_py.conversions.pose import ns_to_stamp, pose_stamped_to_matrix, pose_to_matrix, stamp_to_ns
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
@@ -39,12 +47,16 @@ class MapperNode(Node):
         device = d('device', 'cuda' if torch.cuda.is_available() else 'cpu')
         torch.set_num_threads(max(int(d('threads', 1)), 1))
         self.output_dir = d('output_dir', '')
+        self.save_dir = d('save_dir', str(Path(self.output_dir) / 'mapper') if self.output_dir else '')
         self.map_frame = d('map_frame', topics.MAP_FRAME)
         self.max_pending = int(d('max_pending_frames', 300))
+        self.finalize_threads = int(d('finalize_threads', 2))
         params = parameters_dict(self)
         cfg = load_preset(str(params.get('preset', 'cpu')), params)
         cfg.device = device
+        self.cfg = cfg
         self.session = MappingSession(cfg)
+        self.mesh = None
         self.images: dict[int, tuple] = {}        # stamp -> (rgb, depth, intrinsics), waiting for a pose
         self.poses: dict[int, tuple[int, np.ndarray]] = {}     # stamp -> (submap id, T in the submap's frame)
         self.t_map = 0.0
@@ -57,6 +69,9 @@ class MapperNode(Node):
         self.create_subscription(PoseStamped, topics.TRACKED_FRAMES, self._on_pose, topics.bag_qos())
         self.create_subscription(PoseArray, topics.CORRECTIONS, self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame, hold=self.max_pending)
+        self.create_service(Trigger, '~/finalize', self._srv_finalize)
+        self.create_service(Trigger, '~/save_map', self._srv_save)
+        self.create_service(Trigger, '~/reset', self._srv_reset)
         self.get_logger().info(f'mapping on {device}, preset {cfg.preset}: every {cfg.mapping.every} frames, '
                                f'{cfg.mapping.iters} iterations x {cfg.mapping.pixels} pixels, window '
                                f'{cfg.mapping.window}')
@@ -133,20 +148,80 @@ class MapperNode(Node):
         xyz, rgb = self.session.map_cloud(colors)
         self.map_pub.publish(xyz_rgb_to_cloud(xyz, rgb, self.map_frame, stamp))
 
+    # --- services ----------------------------------------------------------------------------------------
+    def _srv_finalize(self, request, response):
+        # frames that arrived with their pose are mapped first, so finalize sees the whole capture
+        while ready := sorted(set(self.images) & set(self.poses)):
+            self._process(ready[0])
+        if not self.session.submaps.submaps:
+            response.success, response.message = False, 'nothing mapped yet'
+            return response
+        self.get_logger().info('finalize: feature fusion, refinement, renders, mesh')
+        threads = torch.get_num_threads()
+        torch.set_num_threads(max(threads, int(self.finalize_threads)))   # tracking is over: use the cores
+        try:
+            mesh, stats, renders, views = self.session.finalize()
+        finally:
+            torch.set_num_threads(threads)
+        self.mesh = mesh
+        out = Path(self.save_dir) if self.save_dir else None
+        if out is not None:
+            self._save(out)
+            (out / 'finalize.json').write_text(json.dumps(stats, indent=2) + '\n')
+            rdir = out / 'renders'
+            rdir.mkdir(exist_ok=True)
+            for (depth, color, _), (f, _) in zip(renders, views):
+                cv2.imwrite(str(rdir / f'{f.index:05d}.png'), color[..., ::-1])
+                cv2.imwrite(str(rdir / f'{f.index:05d}_input.png'), f.rgb[..., ::-1])
+        self.get_logger().info(f'finalize: {stats["points_before_fusion"]} -> {stats["points_after_fusion"]} points, '
+                               f'PSNR {stats["psnr_db_before_refinement"]:.2f} -> {stats["psnr_db"]:.2f} dB, '
+                               f'mesh {stats["mesh_vertices"]} vertices')
+        response.success, response.message = True, json.dumps(stats)
+        return response
+
+    def _srv_save(self, request, response):
+        if not self.save_dir or not self.session.submaps.submaps:
+            response.success = False
+            response.message = 'no save_dir (set output_dir or save_dir)' if not self.save_dir else 'nothing mapped yet'
+            return response
+        out = self._save(Path(self.save_dir))
+        response.success, response.message = True, str(out)
+        return response
+
+    def _srv_reset(self, request, response):
+        n = len(self.session.submaps.submaps)
+        self.session = MappingSession(self.cfg)
+        self.images.clear()
+        self.poses.clear()
+        self.mesh = None
+        self.get_logger().info(f'reset: {n} submaps dropped')
+        response.success, response.message = True, f'{n} submaps dropped'
+        return response
+
+    def _save(self, out: Path) -> Path:
+        s = self.session
+        s.save(out)
+        xyz, rgb = s.map_cloud()
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.astype(np.float64)))
+        pcd.colors = o3d.utility.Vector3dVector(rgb.astype(np.float64) / 255.0)
+        o3d.io.write_point_cloud(str(out / 'map.ply'), pcd)
+        if self.mesh is not None:
+            o3d.io.write_triangle_mesh(str(out / 'mesh.ply'), self.mesh)
+        stamps, poses = s.trajectory()
+        if stamps:
+            write_tum_trajectory(out / 'trajectory.txt', stamps, poses)
+        self.get_logger().info(f'saved to {out}: {len(s.submaps.submaps)} submaps, map.ply ({len(xyz)} points)'
+                               + (', mesh.ply' if self.mesh is not None else '') + ', trajectory.txt')
+        return out
+
     def finish(self) -> None:
         if self.pending_corrections is not None:
             self._apply_corrections()
         s = self.session
         self.get_logger().info(f'{s.frames} frames received, {s.mapped} mapped, {len(s.submaps.submaps)} submaps, '
                                f'{len(self.images)} frames without a pose, {self.input.rejected} rejected')
-        if not self.output_dir or not s.submaps.submaps:
-            return
-        out = s.save(Path(self.output_dir) / 'mapper')
-        xyz, rgb = s.map_cloud()
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.astype(np.float64)))
-        pcd.colors = o3d.utility.Vector3dVector(rgb.astype(np.float64) / 255.0)
-        o3d.io.write_point_cloud(str(out / 'map.ply'), pcd)
-        self.get_logger().info(f'submaps, decoders and map.ply ({len(xyz)} points) saved to {out}')
+        if self.save_dir and s.submaps.submaps:
+            self._save(Path(self.save_dir))
 
 
 def main(args=None) -> int:

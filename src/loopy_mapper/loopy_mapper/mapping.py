@@ -149,7 +149,10 @@ class Mapper:
             self.keyframes.append(current)
         return {'points_added': added, 'points': len(self.cloud), 'window': len(window), 'loss': loss}
 
-    def optimize(self, window: list[Keyframe], iters: int, exclude: dict[int, np.ndarray] | None = None) -> float:
+    def optimize(self, window: list[Keyframe], iters: int, exclude: dict[int, np.ndarray] | None = None,
+                 fixed_decoders: bool = False) -> float:
+        """Eq. 4 over ``window``; ``fixed_decoders`` optimises only the point features (the final refinement,
+        with the colour decoder and the encodings held)."""
         cfg, mc = self.cfg, self.cfg.mapping
         if iters <= 0 or len(self.cloud) == 0:
             return float('nan')
@@ -162,12 +165,13 @@ class Mapper:
         f_geo = torch.nn.Parameter(self.cloud.f_geo[gi].clone())
         f_col = torch.nn.Parameter(self.cloud.f_col[gi].clone())
         dec = self.decoders
-        geo_opt = torch.optim.Adam([{'params': [f_geo], 'lr': mc.lr_geo_feat},
-                                    {'params': [dec.geometry.pe.B], 'lr': mc.lr_pe}])
+        decoder_groups = [] if fixed_decoders else [
+            {'params': dec.mlp_parameters('color'), 'lr': mc.lr_color_decoder},
+            {'params': [dec.geometry.pe.B, dec.color.pe.B], 'lr': mc.lr_pe}]
+        geo_opt = torch.optim.Adam([{'params': [f_geo], 'lr': mc.lr_geo_feat}] +
+                                   ([] if fixed_decoders else [{'params': [dec.geometry.pe.B], 'lr': mc.lr_pe}]))
         col_opt = torch.optim.Adam([{'params': [f_geo], 'lr': mc.lr_geo_feat},
-                                    {'params': [f_col], 'lr': mc.lr_col_feat},
-                                    {'params': dec.mlp_parameters('color'), 'lr': mc.lr_color_decoder},
-                                    {'params': [dec.geometry.pe.B, dec.color.pe.B], 'lr': mc.lr_pe}])
+                                    {'params': [f_col], 'lr': mc.lr_col_feat}] + decoder_groups)
         n_geo = int(round(iters * mc.geometry_fraction))
         loss_val = float('nan')
         for it in range(iters):

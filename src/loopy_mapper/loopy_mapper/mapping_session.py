@@ -6,6 +6,7 @@ is a global keyframe) in stamp order; it maps the scheduled ones into the active
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,8 @@ from loopy_msgs_py.camera_model import Intrinsics
 from .config import SlamConfig
 from .decoders import make_decoders
 from .frame import prepare_frame
+from .finalize import StoredFrame, fuse_submaps, image_quality, mesh_from_renders, refine, render_views
+from .neural_point_cloud import NeuralPointCloud
 from .rendering import point_colors
 from .submap import MappingSchedule, Submap, SubmapSet
 
@@ -31,6 +34,9 @@ class MappingSession:
         self.frames = 0
         self.mapped = 0
         self._colors: dict[int, np.ndarray] = {}      # colours of completed submaps (they no longer change)
+        self.stored: list[StoredFrame] = []            # every mesh_every-th frame and every global keyframe
+        self.keyframe_indices: set[int] = set()
+        self.final: NeuralPointCloud | None = None     # the fused, refined global cloud after finalize()
 
     def add_frame(self, stamp_ns: int, rgb: np.ndarray, depth: np.ndarray, intr: Intrinsics, T_local: np.ndarray,
                   new_submap: bool) -> dict | None:
@@ -40,8 +46,14 @@ class MappingSession:
         if self.submaps.active is None:
             new_submap = True                      # the first frame always starts submap 0
         mapping = self.schedule.step(new_submap)
+        if new_submap or index % self.cfg.mapping.mesh_every == 0:
+            sid = self.submaps.active.id + 1 if new_submap and self.submaps.active else \
+                (self.submaps.active.id if self.submaps.active else 0)
+            self.stored.append(StoredFrame(index, rgb, depth, intr, sid, T_local.copy()))
+            if new_submap:
+                self.keyframe_indices.add(index)
         active = self.submaps.active
-        if active is not None:
+        if active is not None and not new_submap:
             active.frames.append((stamp_ns, T_local.copy()))
         if not mapping:
             return None
@@ -59,6 +71,36 @@ class MappingSession:
         info.update(submap=active.id, inherited=len(active.inherited), iters=iters)
         return info
 
+    def map_pose(self, f: StoredFrame) -> np.ndarray:
+        return self.submaps.submaps[f.submap_id].correction @ f.T_local
+
+    def finalize(self) -> tuple:
+        """Fusion, refinement, renders every mesh_every-th frame and the mesh; returns (mesh, stats, renders,
+        views)."""
+        mc = self.cfg.mapping
+        t0 = time.monotonic()
+        fused, stats = fuse_submaps(self.submaps.submaps)
+        stats['fusion_s'] = time.monotonic() - t0
+        views = [(f, self.map_pose(f)) for f in self.stored if f.index % mc.mesh_every == 0]
+        keyframes = [(f, self.map_pose(f)) for f in self.stored if f.index in self.keyframe_indices]
+        t0 = time.monotonic()
+        before = image_quality(render_views(fused, self.decoders, self.cfg, views), views)
+        stats['render_s_per_view'] = (time.monotonic() - t0) / max(len(views), 1)
+        t0 = time.monotonic()
+        stats['refine_loss'] = refine(fused, self.decoders, self.cfg, keyframes, mc.refine_iters,
+                                      np.random.default_rng(self.cfg.seed))
+        stats['refine_s'] = time.monotonic() - t0
+        renders = render_views(fused, self.decoders, self.cfg, views)
+        stats.update(image_quality(renders, views))
+        stats.update(psnr_db_before_refinement=before['psnr_db'], ssim_before_refinement=before['ssim'],
+                     refine_iters=mc.refine_iters, refine_keyframes=len(keyframes), views=len(views))
+        t0 = time.monotonic()
+        mesh = mesh_from_renders(renders, views, mc.mesh_voxel)
+        stats['mesh_s'] = time.monotonic() - t0
+        stats.update(mesh_voxel_m=mc.mesh_voxel, mesh_vertices=len(mesh.vertices))
+        self.final = fused
+        return mesh, stats, renders, views
+
     def submap_colors(self, sub: Submap) -> np.ndarray:
         if sub is not self.submaps.active and sub.id in self._colors:
             return self._colors[sub.id]
@@ -74,10 +116,19 @@ class MappingSession:
                   for s in subs]
         return np.concatenate([s.points_in_map() for s in subs]), np.concatenate(colors)
 
+    def trajectory(self) -> tuple[list[float], list[np.ndarray]]:
+        """Every mapped-stream frame's pose in map under the current corrections."""
+        poses = {stamp: s.correction @ T for s in self.submaps.submaps for stamp, T in s.frames}
+        stamps = sorted(poses)
+        return [t * 1e-9 for t in stamps], [poses[t] for t in stamps]
+
     def save(self, out: Path) -> Path:
-        """Every submap and the decoders as safetensors (plain typed arrays), plus an index."""
+        """Every submap, the decoders and (after finalize) the fused global model as safetensors (plain typed
+        arrays), plus an index."""
         out.mkdir(parents=True, exist_ok=True)
         self.decoders.save(out / 'decoders.safetensors')
+        if self.final is not None:
+            save_file({k: np.ascontiguousarray(v) for k, v in self.final.state().items()}, str(out / 'model.safetensors'))
         index = []
         for s in self.submaps.submaps:
             state = s.cloud.state()

@@ -27,6 +27,7 @@ GRAPH_NODES = [  # (package, executable, role)
     ('loopy_mapper', 'mapper_node', 'mapper'),
     ('loopy_loop_closer', 'loop_closer_node', 'loop closer'),
 ]
+RESPAWN = {'loop_closer_node'}     # nodes that rebuild their state on restart (from disk and latched topics)
 CAMERA_TOPICS = [topics.COLOR_IMAGE, topics.DEPTH_IMAGE, topics.COLOR_INFO, topics.CLOCK]
 
 
@@ -41,6 +42,8 @@ class Child:
     name: str
     proc: subprocess.Popen
     log: Path
+    cmd: list
+    respawns: int = 0
 
 
 class ProcessGroup:
@@ -60,12 +63,23 @@ class ProcessGroup:
                 pass
 
     def start(self, name: str, cmd: list[str]) -> Child:
-        log = self.log_dir / f'{name}.log'
-        fh = open(log, 'w')
-        proc = subprocess.Popen(cmd, env=self.env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
-        child = Child(name, proc, log)
+        child = Child(name, self._spawn(self.log_dir / f'{name}.log', cmd, 'w'), self.log_dir / f'{name}.log', cmd)
         self.children.append(child)
+        self._write_pids()
         return child
+
+    def respawn(self, child: Child) -> None:
+        """Start a node again after it died (its log continues); nodes that keep state on disk resume."""
+        child.respawns += 1
+        child.proc = self._spawn(child.log, child.cmd, 'a')
+        self._write_pids()
+
+    def _spawn(self, log: Path, cmd: list[str], mode: str) -> subprocess.Popen:
+        fh = open(log, mode)
+        return subprocess.Popen(cmd, env=self.env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+
+    def _write_pids(self) -> None:
+        (self.log_dir / 'pids.json').write_text(json.dumps({c.name: c.proc.pid for c in self.children}) + '\n')
 
     def stop(self, child: Child, timeout: float) -> int:
         if child.proc.poll() is None:
@@ -90,7 +104,7 @@ def run(a) -> int:
     bag = Path(a.bag).resolve()
     if not bag.exists():
         raise SystemExit(f'bag {bag} does not exist')
-    for stale in ('output.mcap', 'trajectory.txt', 'map.ply', 'metrics.json'):
+    for stale in ('output.mcap', 'trajectory.txt', 'map.ply', 'mesh.ply', 'metrics.json'):
         (out / stale).unlink(missing_ok=True)
     log_dir = out / 'logs'
     log_dir.mkdir(exist_ok=True)
@@ -116,6 +130,7 @@ def run(a) -> int:
     group = ProcessGroup(env, log_dir)
     t0 = time.monotonic()
     rc = 0
+    finalized = None
     try:
         group.start('recorder', [find_executable('bag_recorder_node'), '--ros-args',
                                             '-p', f'output:={out / "output.mcap"}',
@@ -153,8 +168,14 @@ def run(a) -> int:
                     print('  ' + line.split('] ', 2)[-1])
             shown = len(lines)
             for c in nodes:
-                if c.proc.poll() is not None:
-                    raise RuntimeError(f'{c.name} exited with code {c.proc.returncode}:\n{_tail(c.log)}')
+                if c.proc.poll() is None:
+                    continue
+                if c.name in RESPAWN and c.respawns < a.max_respawns:
+                    print(f'loopy-slam: {c.name} exited with code {c.proc.returncode}; restarting it '
+                          f'({c.respawns + 1}/{a.max_respawns}); the rest of the graph keeps running')
+                    group.respawn(c)
+                    continue
+                raise RuntimeError(f'{c.name} exited with code {c.proc.returncode}:\n{_tail(c.log)}')
         if player.proc.returncode != 0:
             raise RuntimeError(f'player exited with code {player.proc.returncode}:\n{_tail(player.log)}')
     except KeyboardInterrupt:
@@ -169,6 +190,9 @@ def run(a) -> int:
         # running and republish the corrected map and path; the recorder, last, keeps all of it
         order = ['player', 'loop_closer_node', 'mapper_node', 'tracker_node']
         for name in order:
+            if name == 'mapper_node' and rc == 0 and not a.no_finalize and \
+                    any(c.name == name and c.proc.poll() is None for c in group.children):
+                finalized = finalize_map(env, domain, a.finalize_timeout)
             for c in group.children:
                 if c.name == name and c.proc.poll() is None:
                     group.stop(c, a.stop_timeout)
@@ -179,11 +203,65 @@ def run(a) -> int:
                 group.stop(c, a.stop_timeout)
     wall = time.monotonic() - t0
     metrics = collect_metrics(out, bag, wall, [exe for _, exe, _, _ in present], [exe for _, exe, _ in missing])
+    if finalized is not None:
+        metrics.update(reconstruction_metrics(out, bag, finalized))
     metrics['processes'] = {c.name: c.proc.pid for c in group.children}
+    metrics['respawns'] = {c.name: c.respawns for c in group.children if c.respawns}
     metrics['peak_rss_mb'] = group.peak_rss_mb
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
     print(json.dumps(metrics, indent=2))
     return rc
+
+
+def finalize_map(env: dict, domain: int, timeout: float) -> dict | None:
+    """Calls the mapper's ~/finalize (std_srvs/Trigger) and returns its figures, or None if it failed."""
+    os.environ.update(env)
+    import rclpy
+    from std_srvs.srv import Trigger
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node('loopy_slam_launcher', context=ctx)
+    try:
+        client = node.create_client(Trigger, '/mapper/finalize')
+        if not client.wait_for_service(timeout_sec=30.0):
+            print('loopy-slam: /mapper/finalize is not available; no mesh', file=sys.stderr)
+            return None
+        print('loopy-slam: bag done; finalizing the map (fusion, refinement, mesh)')
+        t0 = time.monotonic()
+        future = client.call_async(Trigger.Request())
+        from rclpy.executors import SingleThreadedExecutor
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        ex.spin_until_future_complete(future, timeout_sec=timeout)
+        if not future.done() or not future.result().success:
+            why = future.result().message if future.done() else f'no answer within {timeout:.0f} s'
+            print(f'loopy-slam: finalize failed: {why}', file=sys.stderr)
+            return None
+        stats = json.loads(future.result().message)
+        stats['finalize_s'] = time.monotonic() - t0
+        return stats
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
+def reconstruction_metrics(out: Path, bag: Path, stats: dict) -> dict:
+    """metrics.json's reconstruction keys: the mapper's figures, and the mesh against the bag's GT mesh."""
+    keep = ('points_before_fusion', 'points_after_fusion', 'model_bytes', 'psnr_db', 'ssim',
+            'psnr_db_before_refinement', 'ssim_before_refinement', 'finalize_s', 'fusion_s', 'refine_s', 'mesh_s')
+    m = {k: stats[k] for k in keep if k in stats}
+    mesh_src = out / 'mapper' / 'mesh.ply'
+    if mesh_src.exists():
+        shutil.copyfile(mesh_src, out / 'mesh.ply')
+        gt = bag / 'gt_mesh.ply' if bag.is_dir() else bag.with_name('gt_mesh.ply')
+        if gt.exists():
+            import open3d as o3d
+            from .evaluation.mesh_metrics import depth_l1, mesh_metrics
+            est, ref = o3d.io.read_triangle_mesh(str(out / 'mesh.ply')), o3d.io.read_triangle_mesh(str(gt))
+            mm = mesh_metrics(est, ref, threshold=0.01)
+            m.update({k: mm[k] for k in ('f1_1cm', 'precision_1cm', 'recall_1cm', 'accuracy_m', 'completion_m')})
+            m['depth_l1_m'] = depth_l1(est, ref)
+    return m
 
 
 def collect_metrics(out: Path, bag: Path, wall_s: float, ran: list[str], missing: list[str]) -> dict:
@@ -212,9 +290,12 @@ def main(argv=None) -> int:
     r.add_argument('--duration', type=float, default=0.0, help='replay only this many seconds (0: to the end)')
     r.add_argument('--no-loop-closure', action='store_true', help='do not start the loop closer')
     r.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or by pid)')
+    r.add_argument('--no-finalize', action='store_true', help='skip fusion, refinement and the mesh at the end')
+    r.add_argument('--finalize-timeout', type=float, default=1800.0, help='seconds the mapper may take to finalize')
+    r.add_argument('--max-respawns', type=int, default=3, help='restarts allowed for the loop closer')
     r.add_argument('--settle', type=float, default=2.0,
                    help='seconds between stopping one node and the next, for their last messages to land')
-    r.add_argument('--stop-timeout', type=float, default=120.0, help='seconds a node may take to save on exit')
+    r.add_argument('--stop-timeout', type=float, default=900.0, help='seconds a node may take to save on exit')
     a = ap.parse_args(argv)
     return run(a)
 

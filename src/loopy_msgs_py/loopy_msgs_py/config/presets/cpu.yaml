@@ -5,7 +5,8 @@
     lambda_m: 0.1
     loop_lambda: 5.0
     mesh_voxel_m: 0.02
-    mesh_every: 5
+    mesh_every: 10
+    refine_iters: 150
     preset: cpu
     map_every: 5
     keyframe_every: 5
@@ -23,9 +24,9 @@
     mapping_pixels: 2000
     submap_translation_m: 0.3
     submap_rotation_deg: 20.0
-    bow_top_k: 4
+    bow_top_k: 2
     min_submap_gap: 2
-    prefilter: false
+    prefilter: true
     sigma_min: 0.15
     f_min: 0.1
     l_min: 0.25

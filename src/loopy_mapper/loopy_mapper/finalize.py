@@ -1,0 +1,111 @@
+"""End of capture (paper Sec. 3.2, last part): feature fusion of all submaps into one global neural point
+cloud, refinement of its features over the global keyframes with the decoders fixed, and a mesh from
+TSDF-fusing renders of the final model along the estimated trajectory.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+import torch
+
+from loopy_msgs_py.camera_model import Intrinsics
+from loopy_msgs_py.evaluation.image_metrics import psnr, ssim
+from loopy_msgs_py.tsdf import TSDFVolume
+
+from .config import SlamConfig
+from .decoders import Decoders
+from .frame import prepare_frame
+from .mapping import Keyframe, Mapper
+from .neural_point_cloud import NeuralPointCloud
+from .rendering import render_frame
+from .submap import Submap
+
+
+@dataclass
+class StoredFrame:
+    """A frame kept for the end of capture (raw arrays; prepared on demand)."""
+    index: int
+    rgb: np.ndarray
+    depth: np.ndarray
+    intrinsics: Intrinsics
+    submap_id: int
+    T_local: np.ndarray
+
+
+def fuse_submaps(submaps: list[Submap]) -> tuple[NeuralPointCloud, dict]:
+    """One cloud in ``map``: points linked by the projective initialisation (chains across submaps) are
+    averaged in position, geometry and colour feature; the others are copied."""
+    if not submaps:
+        raise ValueError('no submaps to fuse')
+    group_of, n_groups = [], 0
+    for s in submaps:
+        g = np.full(len(s.cloud), -1, np.int64)
+        if len(s.inherited) and s.id > 0:
+            g[s.inherited[:, 0]] = group_of[s.id - 1][s.inherited[:, 1]]
+        fresh = g < 0
+        g[fresh] = np.arange(n_groups, n_groups + fresh.sum())
+        n_groups += int(fresh.sum())
+        group_of.append(g)
+    groups = np.concatenate(group_of)
+    pos = np.concatenate([s.points_in_map() for s in submaps]).astype(np.float64)
+    f_geo = torch.cat([s.cloud.f_geo for s in submaps]).cpu()
+    f_col = torch.cat([s.cloud.f_col for s in submaps]).cpu()
+    r_query = np.concatenate([s.cloud.r_query for s in submaps])
+    count = np.bincount(groups, minlength=n_groups).astype(np.float64)
+    mean_pos = np.stack([np.bincount(groups, pos[:, k], n_groups) for k in range(3)], 1) / count[:, None]
+    g = torch.from_numpy(groups)
+    cnt = torch.from_numpy(count).float()[:, None]
+    mean_geo = torch.zeros(n_groups, f_geo.shape[1]).index_add_(0, g, f_geo) / cnt
+    mean_col = torch.zeros(n_groups, f_col.shape[1]).index_add_(0, g, f_col) / cnt
+    r = np.full(n_groups, np.inf, np.float32)
+    np.minimum.at(r, groups, r_query)
+    dev = submaps[0].cloud.device
+    fused = NeuralPointCloud(f_geo.shape[1], str(dev))
+    fused.add(mean_pos.astype(np.float32), r, mean_geo, mean_col)
+    before = len(groups)
+    stats = {'points_before_fusion': int(before), 'points_after_fusion': int(n_groups),
+             'points_fused_away': int(before - n_groups), 'bytes_before_fusion': int(before * model_point_bytes(fused)),
+             'model_bytes': int(n_groups * model_point_bytes(fused))}
+    return fused, stats
+
+
+def model_point_bytes(cloud: NeuralPointCloud) -> int:
+    """float32 position (3), r_query (1) and both features per point, as saved and sent."""
+    return 4 * (3 + 1 + 2 * cloud.feature_dim)
+
+
+def refine(cloud: NeuralPointCloud, decoders: Decoders, cfg: SlamConfig, keyframes: list[tuple], iters: int,
+           rng: np.random.Generator) -> float:
+    """The paper's final refinement: geometry and colour features over all global keyframes, decoders fixed."""
+    mapper = Mapper(cfg, decoders, cloud)
+    mapper.rng = rng
+    window = [Keyframe(prepare_frame(f.rgb, f.depth, f.intrinsics, cfg.points, cfg.device), T, f.index)
+              for f, T in keyframes]
+    with torch.enable_grad():
+        return mapper.optimize(window, iters, fixed_decoders=True)
+
+
+def render_views(cloud: NeuralPointCloud, decoders: Decoders, cfg: SlamConfig, views: list[tuple]):
+    """(depth, colour, valid) of the model at each (frame, T_map) view; samples centre on the frame's depth
+    as in Point-SLAM (the fallback band where it has none)."""
+    out = []
+    for f, T in views:
+        pf = prepare_frame(f.rgb, f.depth, f.intrinsics, cfg.points, cfg.device)
+        out.append(render_frame(cloud, decoders, pf, T, cfg.render))
+    return out
+
+
+def image_quality(renders, views) -> dict:
+    p = [psnr(c, f.rgb) for (_, c, _), (f, _) in zip(renders, views)]
+    s = [ssim(c, f.rgb) for (_, c, _), (f, _) in zip(renders, views)]
+    return {'psnr_db': float(np.mean(p)), 'ssim': float(np.mean(s))}
+
+
+def mesh_from_renders(renders, views, voxel: float, truncation_voxels: float = 4.0) -> o3d.geometry.TriangleMesh:
+    """TSDF fusion of rendered depth and colour, marching cubes; rays without neighbours are left out."""
+    volume = TSDFVolume(voxel, truncation_voxels * voxel, block_count=2000)
+    for (depth, color, valid), (f, T) in zip(renders, views):
+        volume.integrate(np.where(valid & (depth > 0), depth, 0), color, f.intrinsics, T)
+    return volume.mesh()

@@ -1,0 +1,44 @@
+"""TSDF fusion with Open3D's tensor VoxelBlockGrid, as the loop closer (submap surfaces) and the mapper
+(final mesh) both need it.
+
+open3d 0.20 traps, measured: the legacy ScalableTSDFVolume extracts nothing; a grid without a colour
+attribute fails to extract; integration takes (float depth, float colour) or (uint16 depth, uint8 colour);
+extraction keeps voxels whose weight is strictly above the threshold (one frame gives weight 1). Here depth
+goes in as uint16 millimetres and colour as uint8, into uint16 weight and colour voxels (12 bytes a voxel),
+and the block hash map grows from a small start.
+"""
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+import open3d.core as o3c
+
+from .camera_model import Intrinsics
+
+
+class TSDFVolume:
+    def __init__(self, voxel_size: float, truncation: float, depth_max: float = 6.0, block_count: int = 1000):
+        self.voxel_size, self.truncation, self.depth_max = voxel_size, truncation, depth_max
+        self.grid = o3d.t.geometry.VoxelBlockGrid(('tsdf', 'weight', 'color'), (o3c.float32, o3c.uint16, o3c.uint16),
+                                                  ((1,), (1,), (3,)), voxel_size, 16, block_count, o3c.Device('CPU:0'))
+        self.frames = 0
+
+    def integrate(self, depth_m: np.ndarray, rgb_u8: np.ndarray, intr: Intrinsics, T_wc: np.ndarray) -> None:
+        """One RGB-D frame (depth in metres, 0 / non-finite invalid) at camera-to-volume pose T_wc."""
+        mm = np.round(np.clip(np.nan_to_num(depth_m, nan=0.0, posinf=0.0, neginf=0.0), 0, 65.535) * 1000)
+        depth = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(mm.astype(np.uint16))))
+        color = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb_u8, np.uint8)))
+        K = o3c.Tensor(intr.K.astype(np.float64))
+        extrinsic = o3c.Tensor(np.linalg.inv(T_wc).astype(np.float64))
+        trunc = self.truncation / self.voxel_size
+        blocks = self.grid.compute_unique_block_coordinates(depth, K, extrinsic, 1000.0, self.depth_max, trunc)
+        self.grid.integrate(blocks, depth, color, K, K, extrinsic, 1000.0, self.depth_max, trunc)
+        self.frames += 1
+
+    def mesh(self, weight_threshold: float = 1.5) -> o3d.geometry.TriangleMesh:
+        """Marching cubes over voxels seen more than ``weight_threshold`` times (every observed voxel when
+        fewer than 3 frames went in)."""
+        if self.frames == 0:
+            return o3d.geometry.TriangleMesh()
+        threshold = weight_threshold if self.frames >= 3 else 0.5
+        return self.grid.extract_triangle_mesh(threshold).to_legacy()
