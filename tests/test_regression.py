@@ -40,10 +40,20 @@ def test_graph_output_bag_and_ate(with_lc):
     assert m['ate_rmse_m'] <= EXPECTED['ate_rmse_m'] + EXPECTED['tolerance_m']
 
 
+def test_end_of_capture_mesh_and_renders(with_lc):
+    out, m = with_lc
+    assert (out / 'mesh.ply').exists()
+    assert m['points_after_fusion'] < m['points_before_fusion']          # submaps overlap: fusion removes points
+    assert m['model_bytes'] > 0 and 0 < m['ssim'] <= 1
+    assert m['f1_1cm'] >= EXPECTED['f1_1cm'] - EXPECTED['f1_tolerance']
+    assert m['depth_l1_m'] <= EXPECTED['depth_l1_m'] + EXPECTED['depth_l1_tolerance_m']
+    assert m['psnr_db'] >= EXPECTED['psnr_db'] - EXPECTED['psnr_tolerance_db']
+
+
 def test_loop_closure_detects_accepts_and_cuts_the_drift(tmp_path_factory, with_lc):
     _, m = with_lc
     assert m['loops_detected'] >= 1 and m['loops_accepted'] >= 1 and m['pgo_runs'] >= 1
-    _, no_lc = run_graph(tmp_path_factory, 'nolc', '--no-loop-closure')
+    _, no_lc = run_graph(tmp_path_factory, 'nolc', '--no-loop-closure', '--no-finalize')
     assert no_lc['loops_detected'] == 0 and 'loop_closer_node' not in no_lc['processes']
     assert no_lc['ate_rmse_m'] <= EXPECTED['ate_rmse_m_no_lc'] + EXPECTED['tolerance_m']
     assert m['ate_rmse_m'] <= 0.7 * no_lc['ate_rmse_m']
@@ -51,5 +61,5 @@ def test_loop_closure_detects_accepts_and_cuts_the_drift(tmp_path_factory, with_
 
 def test_a_second_run_reproduces_the_ate(tmp_path_factory, with_lc):
     _, first = with_lc
-    _, second = run_graph(tmp_path_factory, 'repeat')
+    _, second = run_graph(tmp_path_factory, 'repeat', '--no-finalize')
     assert abs(second['ate_rmse_m'] - first['ate_rmse_m']) <= EXPECTED['repeat_tolerance_m']

@@ -34,7 +34,7 @@ class SubmapPoseGraph:
     loops: list[Constraint] = field(default_factory=list)
 
     def add_odometry(self, c: Constraint) -> None:
-        self.odometry[c.target] = c
+        self.odometry[max(c.source, c.target)] = c
 
     def add_loop(self, c: Constraint) -> None:
         self.loops = [x for x in self.loops if (x.source, x.target) != (c.source, c.target)] + [c]

@@ -38,11 +38,15 @@ class LoopClosureConfig:
     voxel_size: float = 5.0 / 512
     truncation: float = 0.04
     workers: int = 1
+    # a loop edge whose rotation disagrees with the current estimate by more than this is a mis-registration
+    # (symmetric rooms give 90/180 deg alignments with good fitness); see docs/deviations.md
+    max_rotation_deg: float = 30.0
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
 
     ALIASES = {'bow_top_k': 'top_k', 'min_submap_gap': 'min_gap', 'prefilter': 'prefilter', 'sigma_min': 'sigma_min',
                'f_min': 'f_min', 'l_min': 'l_min', 'loop_lambda': 'loop_lambda', 'tsdf_voxel_m': 'voxel_size',
-               'tsdf_truncation_m': 'truncation', 'registration_workers': 'workers'}
+               'tsdf_truncation_m': 'truncation', 'registration_workers': 'workers',
+               'loop_max_rotation_deg': 'max_rotation_deg'}
     REGISTRATION_ALIASES = {'ransac_iterations': 'ransac_iterations', 'ransac_confidence': 'ransac_confidence',
                             'fpfh_voxel_m': 'voxel'}
 
@@ -75,6 +79,7 @@ class SubmapRecord:
 class Stats:
     loops_detected: int = 0                    # BoW candidates that passed s_min and the gap
     loops_registered: int = 0                  # candidates whose registration was not degenerate
+    loops_implausible: int = 0                 # registered, but rotated beyond max_rotation_deg
     loops_accepted: int = 0                    # loop edges kept by the prefilter and the line process
     pgo_runs: int = 0
     registration_s: list = field(default_factory=list)
@@ -158,6 +163,9 @@ class LoopCloserSession:
                 continue
             if kind == 'odometry':
                 self.graph.add_odometry(c)
+            elif self.rotation_disagreement(c) > self.cfg.max_rotation_deg:
+                self.stats.loops_implausible += 1
+                continue
             else:
                 self.stats.loops_registered += 1
                 self.graph.add_loop(c)
@@ -167,6 +175,13 @@ class LoopCloserSession:
             return None
         self.dirty = False
         return self.optimize()
+
+    def rotation_disagreement(self, c: Constraint) -> float:
+        """Degrees between the registered T_st and the one the current corrections predict, C_t^-1 C_s."""
+        eye = np.eye(4)
+        predicted = np.linalg.inv(self.corrections.get(c.target, eye)) @ self.corrections.get(c.source, eye)
+        R = predicted[:3, :3].T @ c.transformation[:3, :3]
+        return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
 
     def optimize(self) -> dict[int, np.ndarray]:
         loops = self.graph.loops

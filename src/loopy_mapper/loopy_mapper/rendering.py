@@ -9,7 +9,9 @@ import torch
 
 from .config import RenderConfig
 from .decoders import Decoders
-from .neural_point_cloud import NeuralPointCloud
+from .neural_point_cloud import Neighbours, NeuralPointCloud
+
+COLOR_WEIGHT_FLOOR = 1e-4
 
 
 @dataclass
@@ -18,6 +20,7 @@ class RenderResult:
     color: torch.Tensor | None  # (R, 3)
     variance: torch.Tensor    # (R,)
     valid: torch.Tensor       # (R,) bool: at least min_valid_samples samples had neighbours
+    weights: torch.Tensor | None = None   # (R, S) volume-rendering weights
 
 
 def sample_depths(depth_obs: torch.Tensor, cfg: RenderConfig) -> torch.Tensor:
@@ -33,7 +36,7 @@ def composite(alpha: torch.Tensor, z: torch.Tensor, rgb: torch.Tensor | None):
     depth = (w * z).sum(1)
     var = (w * (z - depth[:, None]).pow(2)).sum(1)
     color = (w[..., None] * rgb).sum(1) if rgb is not None else None
-    return depth, color, var
+    return depth, color, var, w
 
 
 def decode_and_composite(decoders: Decoders, x: torch.Tensor, z: torch.Tensor, f_geo: torch.Tensor,
@@ -44,8 +47,8 @@ def decode_and_composite(decoders: Decoders, x: torch.Tensor, z: torch.Tensor, f
     raw = decoders.occupancy_logit(xf, f_geo.reshape(r * s, -1)).reshape(r, s)
     alpha = torch.sigmoid(cfg.occupancy_scale * raw) * sample_valid
     rgb = decoders.rgb(xf, f_col.reshape(r * s, -1)).reshape(r, s, 3) if f_col is not None else None
-    depth, color, var = composite(alpha, z, rgb)
-    return RenderResult(depth, color, var, sample_valid.sum(1) >= cfg.min_valid_samples)
+    depth, color, var, w = composite(alpha, z, rgb)
+    return RenderResult(depth, color, var, sample_valid.sum(1) >= cfg.min_valid_samples, w)
 
 
 def render_rays(cloud: NeuralPointCloud, decoders: Decoders, origins: torch.Tensor, dirs: torch.Tensor,
@@ -58,9 +61,20 @@ def render_rays(cloud: NeuralPointCloud, decoders: Decoders, origins: torch.Tens
     xf = x.reshape(-1, 3)
     nb = cloud.neighbours(xf.detach().cpu().numpy(), np.repeat(r_query, cfg.samples), k)
     f_geo = cloud.interpolate(xf, nb, cloud.f_geo)
-    f_col = cloud.interpolate(xf, nb, cloud.f_col) if with_color else None
     valid = nb.valid(min_neighbors).to(x.device).reshape(z.shape)
-    return decode_and_composite(decoders, x, z, f_geo, f_col, valid.float(), cfg)
+    if not with_color or torch.is_grad_enabled():
+        f_col = cloud.interpolate(xf, nb, cloud.f_col) if with_color else None
+        return decode_and_composite(decoders, x, z, f_geo, f_col, valid.float(), cfg)
+    # Inference: the colour decoder (the costly one) only where the volume-rendering weight is not
+    # negligible; what is left out changes a colour by at most samples * weight_floor.
+    res = decode_and_composite(decoders, x, z, f_geo, None, valid.float(), cfg)
+    keep = torch.nonzero(res.weights.reshape(-1) > COLOR_WEIGHT_FLOOR).squeeze(1)
+    rgb = torch.zeros(len(xf), 3, device=x.device)
+    if len(keep):
+        sub = Neighbours(nb.index[keep.cpu()], nb.count[keep.cpu()])
+        rgb[keep] = decoders.rgb(xf[keep], cloud.interpolate(xf[keep], sub, cloud.f_col))
+    res.color = (res.weights[..., None] * rgb.reshape(*z.shape, 3)).sum(1)
+    return res
 
 
 def render_frame(cloud: NeuralPointCloud, decoders: Decoders, frame, T_wc: np.ndarray, cfg: RenderConfig,

@@ -257,7 +257,12 @@ def reconstruction_metrics(out: Path, bag: Path, stats: dict) -> dict:
         if gt.exists():
             import open3d as o3d
             from .evaluation.mesh_metrics import depth_l1, mesh_metrics
+            from .bags.bag_io import read_ground_truth
+            from .evaluation.trajectory_metrics import evaluate_trajectory, read_tum_trajectory
             est, ref = o3d.io.read_triangle_mesh(str(out / 'mesh.ply')), o3d.io.read_triangle_mesh(str(gt))
+            if (out / 'trajectory.txt').exists():   # the map frame starts at the first camera: align as the ATE does
+                est.transform(evaluate_trajectory(*read_tum_trajectory(out / 'trajectory.txt'),
+                                                  *read_ground_truth(bag)).alignment)
             mm = mesh_metrics(est, ref, threshold=0.01)
             m.update({k: mm[k] for k in ('f1_1cm', 'precision_1cm', 'recall_1cm', 'accuracy_m', 'completion_m')})
             m['depth_l1_m'] = depth_l1(est, ref)

@@ -57,6 +57,8 @@ def evaluate(args) -> dict:
             raise SystemExit('--mesh needs --gt-mesh (or a bag folder with gt_mesh.ply as --gt)')
         est = o3d.io.read_triangle_mesh(str(args.mesh))
         gt = o3d.io.read_triangle_mesh(str(gt_mesh_path))
+        if args.traj:                 # the estimate's map frame starts at its first camera: align as the ATE does
+            est.transform(tr.alignment)
         report.update(mesh_metrics(est, gt, threshold=args.threshold, n_points=args.mesh_points))
         report['depth_l1_m'] = depth_l1(est, gt, n_views=args.depth_views)
     if args.renders:

@@ -26,7 +26,7 @@
     submap_rotation_deg: 20.0
     bow_top_k: 2
     min_submap_gap: 2
-    prefilter: true
+    prefilter: false
     sigma_min: 0.15
     f_min: 0.1
     l_min: 0.25
