@@ -46,6 +46,10 @@ def test_graph_on_the_first_second_of_the_bundled_bag(tmp_path, ros_env):
     saved = json.loads((out / 'mapper' / 'submaps.json').read_text())
     assert saved['frames'] == n and len(saved['submaps']) == m['submaps']
     assert len(read_tum_trajectory(out / 'tracker' / 'trajectory.txt')[0]) == n
+    # the launcher called /mapper/finalize: fused model, mesh, scores against the bag's GT mesh
+    assert (out / 'mesh.ply').exists() and (out / 'mapper' / 'model.safetensors').exists()
+    assert m['points_after_fusion'] <= m['points_before_fusion'] and m['psnr_db'] > 12
+    assert {'f1_1cm', 'precision_1cm', 'recall_1cm', 'depth_l1_m', 'ssim', 'model_bytes'} <= set(m)
 
 
 def test_loop_closer_killed_mid_run_is_restarted_and_resumes(tmp_path, ros_env):
@@ -58,7 +62,8 @@ def test_loop_closer_killed_mid_run_is_restarted_and_resumes(tmp_path, ros_env):
     from conftest import VENV_BIN
     out = tmp_path / 'out'
     proc = subprocess.Popen([str(VENV_BIN / 'loopy-slam'), 'run', '--bag', str(BUNDLED_BAG), '--preset', 'cpu',
-                             '--out', str(out), '--duration', '2.5', '--domain-id', ros_env['ROS_DOMAIN_ID']],
+                             '--out', str(out), '--duration', '2.5', '--no-finalize',
+                             '--domain-id', ros_env['ROS_DOMAIN_ID']],
                             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     state = out / 'loop_closer'
     deadline = time.monotonic() + 600

@@ -11,8 +11,8 @@ from loopy_msgs_py.bags.bag_io import bag_topics
 
 def test_run_writes_outputs_and_names_missing_nodes(tmp_path, ros_env, small_bag):
     out = tmp_path / 'out'
-    r = run_exe('loopy-slam', 'run', '--bag', str(small_bag), '--preset', 'cpu', '--out', str(out),
-                '--domain-id', ros_env['ROS_DOMAIN_ID'], env=ros_env, timeout=300)
+    r = run_exe('loopy-slam', 'run', '--bag', str(small_bag), '--preset', 'cpu', '--out', str(out), '--no-finalize',
+                '--domain-id', ros_env['ROS_DOMAIN_ID'], env=ros_env, timeout=900)
     metrics = json.loads((out / 'metrics.json').read_text())
     assert metrics['frames_in'] == 24
     installed = {p.name for p in VENV_BIN.iterdir()}

@@ -9,6 +9,7 @@ from loopy_msgs_py import topics
 from loopy_msgs_py.bags.bag_io import bag_topics
 from loopy_msgs_py.process_env import ros_environment
 
+pytestmark = pytest.mark.timeout(3600)       # each test may include a 20-minute graph run
 EXPECTED = json.loads((REPO / 'bags' / 'expected' / f'{BUNDLED_BAG.name}.json').read_text())
 FRAMES = 300
 

@@ -7,7 +7,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 from loopy_msgs_py.synthetic.generate import SequenceSpec
 from loopy_msgs_py.synthetic.renderer import RoomRenderer

@@ -16,7 +16,6 @@ import time
 from collections import deque
 from pathlib import Path
 
-import numpy as np
 import torch
 from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Odometry, Path as PathMsg
