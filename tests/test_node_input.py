@@ -8,6 +8,7 @@ from loopy_msgs_py.bags.bag_io import read_bag_frames
 from loopy_msgs_py.conversions.camera_info import intrinsics_to_camera_info
 from loopy_msgs_py.conversions.image import depth_to_image, numpy_to_image
 from loopy_msgs_py.conversions.pose import ns_to_stamp, stamp_to_ns
+from loopy_msgs_py.evaluation.trajectory_metrics import read_tum_trajectory
 from loopy_msgs_py.presets import preset_file
 from test_dds_processes import rclpy_node, start, stop  # noqa: F401  (rclpy_node is a fixture)
 
@@ -44,7 +45,7 @@ def test_tracker_logs_bad_frames_and_tracks_the_good_ones(tmp_path, ros_env, sma
     bad = numpy_to_image(frames[1].rgb, 'rgb8')
     bad.data = bytes(bad.data)[:100]                           # truncated image
     send(1, color=bad)
-    send(2, color=numpy_to_image(frames[2].rgb[..., 0].copy(), 'mono16'))   # not a colour encoding
+    send(2, color=numpy_to_image(frames[2].rgb[..., 0].astype(np.uint16), 'mono16'))   # not a colour encoding
     nan_depth = frames[3].depth.copy()
     nan_depth[:20] = np.nan
     send(3, depth=depth_to_image(nan_depth, '32FC1'))          # 32FC1 with NaN holes: fine
@@ -60,4 +61,4 @@ def test_tracker_logs_bad_frames_and_tracks_the_good_ones(tmp_path, ros_env, sma
     assert poses == want, log
     assert log.count('input frame rejected') == 3, log
     assert 'no camera_info' in log and 'not newer than the last frame' in log
-    assert (tmp_path / 'tracker' / 'trajectory.txt').read_text().count('\n') == 4
+    assert len(read_tum_trajectory(tmp_path / 'tracker' / 'trajectory.txt')[0]) == 4

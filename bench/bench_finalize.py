@@ -1,0 +1,48 @@
+"""End-of-capture timings on CPU: feature fusion, refinement, renders and meshing.
+
+Run: .venv/bin/python bench/bench_finalize.py [--bag bags/synthetic_room_loop] [--frames 60] [--preset cpu]
+Maps the first frames of the bag with their ground-truth poses (timing only: the SLAM never does this),
+starting a submap whenever the camera moved 0.3 m or 20 deg, then runs MappingSession.finalize and prints
+its figures (points before / after fusion, PSNR before / after refinement, seconds per stage).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import torch
+
+from loopy_mapper.config import load_preset
+from loopy_mapper.mapping_session import MappingSession
+from loopy_mapper.submap import needs_new_submap
+from loopy_msgs_py.bags.bag_io import read_bag_frames, read_ground_truth
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument('--bag', default='bags/synthetic_room_loop')
+    ap.add_argument('--frames', type=int, default=60)
+    ap.add_argument('--preset', default='cpu')
+    ap.add_argument('--threads', type=int, default=2)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    frames, _ = read_bag_frames(a.bag)
+    _, gt = read_ground_truth(a.bag)
+    session = MappingSession(load_preset(a.preset))
+    keyframe = None
+    t0 = time.monotonic()
+    for k, f in enumerate(list(frames)[:a.frames]):
+        new = keyframe is None or needs_new_submap(gt[k], keyframe, 0.3, 20.0)
+        keyframe = gt[k] if new else keyframe
+        session.add_frame(int(f.stamp * 1e9), f.rgb, f.depth, f.intrinsics, gt[k], new)
+    mapping_s = time.monotonic() - t0
+    t0 = time.monotonic()
+    mesh, stats, _, _ = session.finalize()
+    stats['finalize_s'] = time.monotonic() - t0
+    print(f'{a.frames} frames mapped in {mapping_s:.0f} s into {len(session.submaps.submaps)} submaps')
+    print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in stats.items()}, indent=2))
+
+
+if __name__ == '__main__':
+    main()
