@@ -57,7 +57,9 @@ def evaluate(args) -> dict:
             raise SystemExit('--mesh needs --gt-mesh (or a bag folder with gt_mesh.ply as --gt)')
         est = o3d.io.read_triangle_mesh(str(args.mesh))
         gt = o3d.io.read_triangle_mesh(str(gt_mesh_path))
-        if args.traj:                 # the estimate's map frame starts at its first camera: align as the ATE does
+        if args.align_mesh:           # a SLAM mesh lives in the estimate's frame: move it as the ATE aligns
+            if not args.traj:
+                raise SystemExit('--align-mesh needs --traj and --gt')
             est.transform(tr.alignment)
         report.update(mesh_metrics(est, gt, threshold=args.threshold, n_points=args.mesh_points))
         report['depth_l1_m'] = depth_l1(est, gt, n_views=args.depth_views)
@@ -78,6 +80,8 @@ def main(argv=None) -> int:
     ap.add_argument('--gt', help='ground truth: TUM file, bag (folder or .mcap) or dataset folder')
     ap.add_argument('--max-dt', type=float, default=0.02, help='stamp association tolerance (s)')
     ap.add_argument('--plot', help='write a top-down trajectory plot (PNG)')
+    ap.add_argument('--align-mesh', action='store_true',
+                    help='transform --mesh by the trajectory alignment first (a mesh in the estimate\'s frame)')
     ap.add_argument('--mesh', help='estimated mesh (PLY)')
     ap.add_argument('--gt-mesh', help='ground-truth mesh (PLY)')
     ap.add_argument('--threshold', type=float, default=0.01, help='precision/recall distance (m)')
