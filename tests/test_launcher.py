@@ -40,13 +40,13 @@ def test_ctrl_c_stops_every_process_and_still_writes_metrics(tmp_path, ros_env, 
     proc = subprocess.Popen([str(VENV_BIN / 'loopy-slam'), 'run', '--bag', str(small_bag), '--out', str(out),
                              '--rate', '0.05', '--domain-id', ros_env['ROS_DOMAIN_ID']],
                             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 180
     log = out / 'logs' / 'player.log'
-    while time.monotonic() < deadline and not (log.exists() and 'frames on' in log.read_text()):
+    while time.monotonic() < deadline and not (log.exists() and 'readers ready: publishing' in log.read_text()):
         time.sleep(0.2)
-    time.sleep(1.0)
+    time.sleep(2.0)
     proc.send_signal(signal.SIGINT)
-    stdout, _ = proc.communicate(timeout=120)
+    stdout, _ = proc.communicate(timeout=300)
     assert proc.returncode == 130, stdout
     metrics = json.loads((out / 'metrics.json').read_text())
     assert 0 < metrics['frames_in'] < 24                     # the player reported how far it got

@@ -101,6 +101,7 @@ class BagPlayer(Node):
         """Publish every frame; ``spin_once`` services callbacks (acks) while waiting."""
         while self.wait_for and not self._subscribers_ready():
             spin_once(0.1)
+        self.get_logger().info('readers ready: publishing')
         self.wall_start = time.monotonic()
         wall0, bag0 = time.monotonic(), self.frames[0][0] if self.frames else 0
         prev_stamp = None
