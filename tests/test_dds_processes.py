@@ -96,7 +96,7 @@ def test_lockstep_waits_for_each_ack_and_sim_time(tmp_path, ros_env, small_bag, 
     from std_msgs.msg import Header
     node = rclpy_node
     events, clocks = [], []
-    ack_pub = node.create_publisher(Header, topics.PLAYER_ACK, topics.bag_qos())
+    ack_pub = node.create_publisher(Header, topics.PLAYER_ACK, topics.stream_qos())
     lock = threading.Lock()
     pending = []
 

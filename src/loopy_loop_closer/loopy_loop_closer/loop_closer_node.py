@@ -48,7 +48,7 @@ class LoopCloserNode(Node):
         self.corr_pub = self.create_publisher(PoseArray, topics.CORRECTIONS, latched)
         self.marker_pub = self.create_publisher(MarkerArray, topics.LOOP_MARKERS, latched)
         self.status_pub = self.create_publisher(DiagnosticArray, topics.LOOP_STATUS, latched)
-        self.create_subscription(PoseStamped, topics.TRACKED_FRAMES, self._on_pose, topics.bag_qos())
+        self.create_subscription(PoseStamped, topics.TRACKED_FRAMES, self._on_pose, topics.stream_qos())
         self.input = RGBDInput(self, self._on_frame)
         self.create_timer(0.2, self._poll)
         restored = len(self.session.submaps)

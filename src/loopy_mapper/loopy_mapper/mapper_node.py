@@ -66,7 +66,7 @@ class MapperNode(Node):
         self.dec_pub = self.create_publisher(Float32MultiArray, topics.ACTIVE_SUBMAP_DECODERS, latched)
         self.submap_pub = self.create_publisher(PointCloud2, topics.SUBMAP_CLOUDS, latched)
         self.map_pub = self.create_publisher(PointCloud2, topics.MAP_CLOUD, latched)
-        self.create_subscription(PoseStamped, topics.TRACKED_FRAMES, self._on_pose, topics.bag_qos())
+        self.create_subscription(PoseStamped, topics.TRACKED_FRAMES, self._on_pose, topics.stream_qos())
         self.create_subscription(PoseArray, topics.CORRECTIONS, self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame, hold=self.max_pending)
         self.create_service(Trigger, '~/finalize', self._srv_finalize)

@@ -47,6 +47,14 @@ def bag_qos() -> QoSProfile:
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 
+def stream_qos() -> QoSProfile:
+    """Graph-internal streams that must not lose their first samples (tracked frames, keyframes, acks):
+    reliable, keep all, transient local, so a reader matched late (slow discovery on a loaded machine)
+    still receives everything written before the match."""
+    return QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
 def latched_qos() -> QoSProfile:
     """Models, maps and corrections: the newest value reaches late joiners (reliable + transient local)."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,

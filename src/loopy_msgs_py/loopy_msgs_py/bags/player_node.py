@@ -59,7 +59,7 @@ class BagPlayer(Node):
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK, 10) if p('publish_clock') else None
         self.acked: set[int] = set()
         if self.lockstep:
-            self.create_subscription(Header, p('ack_topic'), self._on_ack, topics.bag_qos())
+            self.create_subscription(Header, p('ack_topic'), self._on_ack, topics.stream_qos())
         self.wait_for = [(t.rsplit('=', 1)[0], int(t.rsplit('=', 1)[1])) for t in p('wait_for') if t]
         self.progress_every, self.summary_path = int(p('progress_every')), p('summary_path')
         self.wall_start = None
