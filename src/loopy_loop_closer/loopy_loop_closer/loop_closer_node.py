@@ -64,7 +64,7 @@ class LoopCloserNode(Node):
 
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
-            sid = int(msg.header.frame_id.rsplit('_', 1)[1])
+            sid = topics.submap_id(msg.header.frame_id)
             self.poses[stamp_to_ns(msg.header.stamp)] = (sid, pose_stamped_to_matrix(msg))
         except (ValueError, IndexError) as exc:
             self.get_logger().error(f'tracked frame rejected ({msg.header.frame_id!r}): {exc}')

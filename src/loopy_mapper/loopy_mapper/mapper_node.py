@@ -85,7 +85,7 @@ class MapperNode(Node):
 
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
-            submap_id = int(msg.header.frame_id.rsplit('_', 1)[1])
+            submap_id = topics.submap_id(msg.header.frame_id)
             self.poses[stamp_to_ns(msg.header.stamp)] = (submap_id, pose_stamped_to_matrix(msg))
         except (ValueError, IndexError) as exc:
             self.get_logger().error(f'tracked frame rejected ({msg.header.frame_id!r}): {exc}')

@@ -34,6 +34,14 @@ def submap_frame(submap_id: int) -> str:
     return f'submap_{int(submap_id)}'
 
 
+def submap_id(frame_id: str) -> int:
+    """The id in a ``submap_<id>`` frame; ValueError for any other frame."""
+    prefix, _, number = frame_id.rpartition('_')
+    if prefix != 'submap' or not number.isdigit():
+        raise ValueError(f'{frame_id!r} is not a submap_<id> frame')
+    return int(number)
+
+
 def sensor_qos(depth: int = 5) -> QoSProfile:
     """Live camera input: best effort, keep last; a late frame is worth less than a fresh one."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,

@@ -114,7 +114,7 @@ class TrackerNode(Node):
             for old in [k for k in pending if k < stamp]:
                 del pending[old]
         try:
-            submap_id = int(frame_id.rsplit('_', 1)[1])
+            submap_id = topics.submap_id(frame_id)
             model = self.session.make_model(state, decoders, submap_id, stamp)
         except (ValueError, IndexError) as exc:
             self.get_logger().error(f'active submap model ({frame_id}) not usable: {exc}')
