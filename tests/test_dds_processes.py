@@ -14,15 +14,19 @@ from loopy_msgs_py.conversions.image import image_to_depth, image_to_rgb
 from loopy_msgs_py.datasets import open_dataset
 
 
-def start(name, *ros_args, env):
-    return subprocess.Popen([str(VENV_BIN / name), '--ros-args', *ros_args], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+def start(name, *ros_args, env, log=None):
+    """The node as its own process; its output goes to a pipe, or to the file ``log`` to watch it running."""
+    out = open(log, 'w') if log else subprocess.PIPE
+    proc = subprocess.Popen([str(VENV_BIN / name), '--ros-args', *ros_args], env=env,
+                            stdout=out, stderr=subprocess.STDOUT, text=True)
+    proc.log_path = log
+    return proc
 
 
 def stop(proc, timeout=30):
     proc.send_signal(2)
     out, _ = proc.communicate(timeout=timeout)
-    return out
+    return open(proc.log_path).read() if proc.log_path else out
 
 
 @pytest.fixture

@@ -135,3 +135,24 @@ def test_malformed_clouds_rejected(mutate, match):
     mutate(msg)
     with pytest.raises(ConversionError, match=match):
         pc.cloud_to_structured(msg)
+
+
+def test_corrections_follow_the_newest_predecessor_and_round_trip():
+    from loopy_msgs_py.corrections import dense_corrections
+    T1 = np.eye(4)
+    T1[:3, 3] = [0.1, -0.2, 0.3]
+    T3 = np.eye(4)
+    T3[:3, :3] = Rotation.from_euler('z', 10, degrees=True).as_matrix()
+    dense = dense_corrections({1: T1, 3: T3}, 5)
+    assert list(dense) == [0, 1, 2, 3, 4, 5]
+    np.testing.assert_array_equal(dense[0], np.eye(4))
+    for sid, want in ((1, T1), (2, T1), (3, T3), (5, T3)):
+        np.testing.assert_array_equal(dense[sid], want)
+    back = ps.pose_array_to_corrections(ps.corrections_to_pose_array(dense, 'map', ps.ns_to_stamp(5)))
+    assert list(back) == list(dense)
+    for sid in dense:
+        np.testing.assert_allclose(back[sid], dense[sid], atol=1e-12)
+    bad = ps.corrections_to_pose_array(dense, 'map', ps.ns_to_stamp(5))
+    bad.poses[2].orientation.w = float('nan')
+    with pytest.raises(ConversionError):
+        ps.pose_array_to_corrections(bad)

@@ -24,11 +24,13 @@ def test_tracker_logs_bad_frames_and_tracks_the_good_ones(tmp_path, ros_env, sma
     poses = []
     node.create_subscription(PoseStamped, topics.POSE, lambda m: poses.append(stamp_to_ns(m.header.stamp)), q)
     tracker = start('tracker_node', '--params-file', str(preset_file('cpu')), '-p', 'input_qos:=reliable',
-                    '-p', 'lockstep:=true', '-p', 'model_timeout:=0.5', '-p', f'output_dir:={tmp_path}', env=ros_env)
+                    '-p', 'lockstep:=true', '-p', 'model_timeout:=0.5', '-p', f'output_dir:={tmp_path}', env=ros_env,
+                    log=tmp_path / 'tracker.log')
+    writers = [*pubs.values(), info_pub]
     deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and pubs[topics.COLOR_IMAGE].get_subscription_count() < 1:
+    while time.monotonic() < deadline and min(w.get_subscription_count() for w in writers) < 1:
         time.sleep(0.1)
-    assert pubs[topics.COLOR_IMAGE].get_subscription_count() >= 1, 'tracker_node never subscribed'
+    assert min(w.get_subscription_count() for w in writers) >= 1, 'tracker_node never subscribed'
 
     def send(k, color=None, depth=None, stamp_ns=None):
         stamp = ns_to_stamp(stamp_ns if stamp_ns is not None else 1_000_000_000 + k * 33_000_000)
@@ -40,6 +42,9 @@ def test_tracker_logs_bad_frames_and_tracks_the_good_ones(tmp_path, ros_env, sma
         time.sleep(0.3)
 
     send(0)                                                    # before any camera_info: held, not lost
+    deadline = time.monotonic() + 30                           # a large first sample may need a resend
+    while time.monotonic() < deadline and 'no camera_info' not in (tmp_path / 'tracker.log').read_text():
+        time.sleep(0.1)
     info_pub.publish(intrinsics_to_camera_info(intr))
     time.sleep(0.5)
     bad = numpy_to_image(frames[1].rgb, 'rgb8')

@@ -25,7 +25,7 @@ def run_graph(tmp_path_factory, name, *extra):
 
 def check_graph_run(out, m, expected=EXPECTED):
     """The nodes ran as distinct processes, the expected topics flowed into the output bag, the ATE holds."""
-    assert m['frames_in'] == FRAMES and m['frames_tracked'] == FRAMES
+    assert m['frames_in'] == FRAMES and m['frames_tracked'] == FRAMES and m['frames_dropped'] == 0
     assert m['nodes_missing'] == [] and len(set(m['processes'].values())) == len(m['processes']) == 5
     rec = bag_topics(out / 'output.mcap')
     for topic in (topics.POSE, topics.ODOMETRY, topics.TRACKED_FRAMES):

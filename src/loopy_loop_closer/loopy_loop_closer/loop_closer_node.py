@@ -23,7 +23,8 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from loopy_msgs_py import topics
-from loopy_msgs_py.conversions.pose import matrix_to_pose, pose_stamped_to_matrix, stamp_to_ns
+from loopy_msgs_py.conversions.pose import corrections_to_pose_array, pose_stamped_to_matrix, stamp_to_ns
+from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
 
@@ -93,12 +94,8 @@ class LoopCloserNode(Node):
     def _publish(self) -> None:
         s = self.session
         upto = max(s.submaps) if s.submaps else 0
-        corr = s.all_corrections(upto)
-        msg = PoseArray()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.header.frame_id = self.map_frame
-        msg.poses = [matrix_to_pose(corr[i]) for i in range(upto + 1)]
-        self.corr_pub.publish(msg)
+        corr = dense_corrections(s.corrections, upto)
+        self.corr_pub.publish(corrections_to_pose_array(corr, self.map_frame, self.get_clock().now().to_msg()))
         self._publish_markers(corr)
         self._publish_status()
         st = s.status()

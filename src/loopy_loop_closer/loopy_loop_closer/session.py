@@ -195,15 +195,6 @@ class LoopCloserSession:
         self.corrections = self.result.corrections
         return self.corrections
 
-    def all_corrections(self, upto: int) -> dict[int, np.ndarray]:
-        """A correction for every submap id up to ``upto``: submaps newer than the graph's last node carry
-        the correction of the newest one before them (they started in its frame)."""
-        out, last = {}, np.eye(4)
-        for sid in range(upto + 1):
-            last = self.corrections.get(sid, last)
-            out[sid] = last
-        return out
-
     def finish(self) -> dict[int, np.ndarray] | None:
         """End of capture: complete the active submap, wait for its registrations, optimise once more."""
         if self.active is not None:

@@ -31,7 +31,8 @@ from loopy_msgs_py import topics
 from loopy_msgs_py.conversions.model import cloud_state_to_msg, tensors_to_multiarray
 from loopy_msgs_py.conversions.pointcloud import xyz_rgb_to_cloud
 from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
-from loopy_msgs_py.conversions.pose import ns_to_stamp, pose_stamped_to_matrix, pose_to_matrix, stamp_to_ns
+from loopy_msgs_py.conversions.pose import ns_to_stamp, pose_array_to_corrections, pose_stamped_to_matrix, stamp_to_ns
+from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
 
@@ -93,7 +94,7 @@ class MapperNode(Node):
     def _on_corrections(self, msg: PoseArray) -> None:
         """Loop closure: each submap moves rigidly (points and keyframes keep their submap coordinates)."""
         try:
-            corr = {i: pose_to_matrix(p) for i, p in enumerate(msg.poses)}
+            corr = pose_array_to_corrections(msg)
         except ValueError as exc:
             self.get_logger().error(f'corrections rejected: {exc}')
             return
@@ -102,11 +103,7 @@ class MapperNode(Node):
     def _apply_corrections(self) -> None:
         corr, self.pending_corrections = self.pending_corrections, None
         s = self.session.submaps
-        # submaps the loop closer has not seen yet follow their newest predecessor
-        full, last = {}, np.eye(4)
-        for sid in range(len(s.submaps)):
-            last = corr.get(sid, last)
-            full[sid] = last
+        full = dense_corrections(corr, len(s.submaps) - 1)
         if s.apply_corrections(full):
             xyz, rgb = self.session.map_cloud()
             self.map_pub.publish(xyz_rgb_to_cloud(xyz, rgb, self.map_frame, self.get_clock().now().to_msg()))

@@ -43,6 +43,7 @@ class Child:
     proc: subprocess.Popen
     log: Path
     cmd: list
+    cpus: set | None = None
     respawns: int = 0
 
 
@@ -62,8 +63,9 @@ class ProcessGroup:
             except (OSError, ValueError):
                 pass
 
-    def start(self, name: str, cmd: list[str]) -> Child:
-        child = Child(name, self._spawn(self.log_dir / f'{name}.log', cmd, 'w'), self.log_dir / f'{name}.log', cmd)
+    def start(self, name: str, cmd: list[str], cpus: set | None = None) -> Child:
+        log = self.log_dir / f'{name}.log'
+        child = Child(name, self._spawn(log, cmd, 'w', cpus), log, cmd, cpus)
         self.children.append(child)
         self._write_pids()
         return child
@@ -71,12 +73,15 @@ class ProcessGroup:
     def respawn(self, child: Child) -> None:
         """Start a node again after it died (its log continues); nodes that keep state on disk resume."""
         child.respawns += 1
-        child.proc = self._spawn(child.log, child.cmd, 'a')
+        child.proc = self._spawn(child.log, child.cmd, 'a', child.cpus)
         self._write_pids()
 
-    def _spawn(self, log: Path, cmd: list[str], mode: str) -> subprocess.Popen:
+    def _spawn(self, log: Path, cmd: list[str], mode: str, cpus: set | None = None) -> subprocess.Popen:
+        """``cpus`` confines the process before it starts, so the thread pools it creates fit them."""
         fh = open(log, mode)
-        return subprocess.Popen(cmd, env=self.env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+        pin = (lambda: os.sched_setaffinity(0, cpus)) if cpus else None
+        return subprocess.Popen(cmd, env=self.env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
+                                preexec_fn=pin)
 
     def _write_pids(self) -> None:
         (self.log_dir / 'pids.json').write_text(json.dumps({c.name: c.proc.pid for c in self.children}) + '\n')
@@ -139,9 +144,13 @@ def run(a) -> int:
         for pkg, exe, role, path in present:
             # the player publishes reliably: the nodes' inputs match it, so a replay loses no frame
             extra = ['-p', f'output_dir:={out}', '-p', 'input_qos:=reliable']
+            cpus = None
             if exe == 'tracker_node':
                 extra += ['-p', f'lockstep:={str(lockstep).lower()}']
-            nodes.append(group.start(exe, [path, *ros_args, *extra]))
+                # Open3D's odometry sums in parallel (TBB, one thread per allowed CPU) in a run-dependent
+                # order; on one CPU the sums, and so a lockstep run, repeat exactly
+                cpus = {min(os.sched_getaffinity(0))} if lockstep else None
+            nodes.append(group.start(exe, [path, *ros_args, *extra], cpus))
         waits = [f'{topics.GROUND_TRUTH_POSE}=1']
         if present:
             waits += [f'{topics.COLOR_IMAGE}={len(present)}']
@@ -278,6 +287,7 @@ def collect_metrics(out: Path, bag: Path, wall_s: float, ran: list[str], missing
          'nodes_run': ran, 'nodes_missing': missing}
     m.update(extract_outputs(out, bag))
     m['fps'] = round(m['frames_tracked'] / wall_s, 3) if wall_s > 0 else 0.0
+    m['frames_dropped'] = max(m['frames_in'] - m['frames_tracked'], 0)    # live mode keeps the newest frame only
     return m
 
 

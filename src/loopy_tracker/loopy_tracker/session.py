@@ -17,6 +17,7 @@ from loopy_mapper.frame import prepare_frame
 from loopy_mapper.neural_point_cloud import NeuralPointCloud
 from loopy_mapper.submap import MappingSchedule, needs_new_submap
 from loopy_msgs_py.camera_model import Intrinsics
+from loopy_msgs_py.corrections import correction_of
 
 from .motion_prior import MotionPrior
 from .tracking import FrameTracker
@@ -99,9 +100,8 @@ class TrackingSession:
         return f
 
     def correction(self, submap_id: int) -> np.ndarray:
-        """T_map<-submap; a submap the loop closer has not seen yet sits where its newest predecessor was put."""
-        known = [s for s in self.corrections if s <= submap_id]
-        return self.corrections[max(known)] if known else np.eye(4)
+        """T_map<-submap (loopy_msgs_py.corrections)."""
+        return correction_of(self.corrections, submap_id)
 
     def apply_corrections(self, corrections: dict[int, np.ndarray]) -> bool:
         """Absolute corrections, so the same message twice changes nothing; True if any pose moved."""

@@ -28,7 +28,7 @@ from loopy_msgs_py import topics
 from loopy_msgs_py.conversions import ConversionError
 from loopy_msgs_py.conversions.model import msg_to_cloud_state, multiarray_to_tensors
 from loopy_msgs_py.conversions.pose import (matrices_to_path, matrix_to_odometry, matrix_to_pose_stamped, ns_to_stamp,
-                                           pose_to_matrix)
+                                           pose_array_to_corrections)
 from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
@@ -127,7 +127,7 @@ class TrackerNode(Node):
 
     def _on_corrections(self, msg: PoseArray) -> None:
         try:
-            corr = {i: pose_to_matrix(p) for i, p in enumerate(msg.poses)}
+            corr = pose_array_to_corrections(msg)
         except ValueError as exc:
             self.get_logger().error(f'corrections rejected: {exc}')
             return

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Pose, PoseStamped
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped
 from nav_msgs.msg import Odometry, Path
 from scipy.spatial.transform import Rotation
 
@@ -111,3 +111,15 @@ def ns_to_stamp(ns: int) -> Time:
 
 def sec_to_stamp(sec: float) -> Time:
     return ns_to_stamp(int(round(float(sec) * 1e9)))
+
+
+def corrections_to_pose_array(corrections: dict[int, np.ndarray], frame_id: str, stamp: Time) -> PoseArray:
+    """Submap corrections with dense ids 0..n-1 (loopy_msgs_py.corrections.dense_corrections)."""
+    msg = PoseArray()
+    msg.header.stamp, msg.header.frame_id = stamp, frame_id
+    msg.poses = [matrix_to_pose(corrections[i]) for i in range(len(corrections))]
+    return msg
+
+
+def pose_array_to_corrections(msg: PoseArray) -> dict[int, np.ndarray]:
+    return {i: pose_to_matrix(p) for i, p in enumerate(msg.poses)}
