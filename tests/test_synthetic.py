@@ -9,14 +9,14 @@ import pytest
 from loopy_msgs_py.datasets import open_dataset
 from loopy_msgs_py.synthetic.generate import SequenceSpec, generate_sequence
 from loopy_msgs_py.synthetic.noise import kinect_depth_noise
-from loopy_msgs_py.synthetic.renderer import RoomRenderer, pixel_rays
+from loopy_msgs_py.synthetic.renderer import RoomRenderer
 from loopy_msgs_py.synthetic.room import build_room
 from loopy_msgs_py.synthetic.trajectory import loop_trajectory
 
 
 def backproject(frame):
     intr = frame.intrinsics
-    rays = pixel_rays(intr)
+    rays = intr.pixel_rays()
     valid = frame.depth > 0
     pts_cam = rays[valid] * frame.depth[valid, None]
     T = frame.gt_pose

@@ -49,8 +49,7 @@ def prepare_frame(rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, cfg
     if rgb_u8.shape[:2] != (h, w) or (intr.width, intr.height) != (w, h):
         raise ValueError(f'colour {rgb_u8.shape[:2]}, depth {(h, w)} and intrinsics '
                          f'{(intr.height, intr.width)} sizes differ')
-    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    dirs = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1).reshape(-1, 3)
+    dirs = intr.pixel_rays(np.float32).reshape(-1, 3)
     depth = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m, 0).astype(np.float32)
     grad = gradient_magnitude(rgb_u8).reshape(-1)
     dev = torch.device(device)

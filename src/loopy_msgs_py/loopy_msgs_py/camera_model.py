@@ -22,6 +22,11 @@ class Intrinsics:
     def K(self) -> np.ndarray:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
+    def pixel_rays(self, dtype=np.float64) -> np.ndarray:
+        """Camera-frame ray directions with z = 1 for every pixel centre (OpenCV convention), HxWx3."""
+        u, v = np.meshgrid(np.arange(self.width, dtype=dtype), np.arange(self.height, dtype=dtype))
+        return np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u)], axis=-1)
+
     def to_dict(self) -> dict:
         return {'width': self.width, 'height': self.height, 'fx': self.fx, 'fy': self.fy,
                 'cx': self.cx, 'cy': self.cy, 'distortion': list(self.distortion),

@@ -68,8 +68,7 @@ def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 def render_depth(scene: o3d.t.geometry.RaycastingScene, T_wc: np.ndarray, intr: Intrinsics) -> np.ndarray:
-    from ..synthetic.renderer import pixel_rays
-    d = pixel_rays(intr).reshape(-1, 3) @ T_wc[:3, :3].T
+    d = intr.pixel_rays().reshape(-1, 3) @ T_wc[:3, :3].T
     o = np.broadcast_to(T_wc[:3, 3], d.shape)
     t = scene.cast_rays(o3d.core.Tensor(np.hstack([o, d]).astype(np.float32)))['t_hit'].numpy()
     return np.where(np.isfinite(t), t, 0.0).reshape(intr.height, intr.width)

@@ -8,12 +8,6 @@ from ..camera_model import Intrinsics
 from .room import Room
 
 
-def pixel_rays(intr: Intrinsics) -> np.ndarray:
-    """Camera-frame ray directions with z = 1 for every pixel centre (OpenCV convention), HxWx3."""
-    u, v = np.meshgrid(np.arange(intr.width), np.arange(intr.height))
-    return np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u, float)], axis=-1)
-
-
 class RoomRenderer:
     def __init__(self, room: Room, intrinsics: Intrinsics):
         self.room, self.intr = room, intrinsics
@@ -22,7 +16,7 @@ class RoomRenderer:
         for k, obj in enumerate(room.objects):
             gid = self.scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(obj.mesh))
             self.geometry_to_object[gid] = k
-        self.dirs_cam = pixel_rays(intrinsics).reshape(-1, 3)
+        self.dirs_cam = intrinsics.pixel_rays().reshape(-1, 3)
 
     def cast(self, T_wc: np.ndarray, dirs_cam: np.ndarray | None = None) -> dict[str, np.ndarray]:
         dirs_cam = self.dirs_cam if dirs_cam is None else dirs_cam
