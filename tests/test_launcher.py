@@ -20,7 +20,7 @@ def test_run_writes_outputs_and_names_missing_nodes(tmp_path, ros_env, small_bag
     assert metrics['nodes_missing'] == expected_missing
     if expected_missing:
         assert 'NOT INSTALLED YET' in r.stdout
-    assert {'frames_tracked', 'wall_s', 'fps', 'submaps'} <= set(metrics)
+    assert {'frames_tracked', 'frames_dropped', 'wall_s', 'fps', 'submaps'} <= set(metrics)
     rec = bag_topics(out / 'output.mcap')
     assert rec[topics.GROUND_TRUTH_POSE][1] == 24
     assert topics.COLOR_IMAGE not in rec                        # camera streams are not re-recorded
@@ -52,3 +52,19 @@ def test_ctrl_c_stops_every_process_and_still_writes_metrics(tmp_path, ros_env, 
     assert 0 < metrics['frames_in'] < 24                     # the player reported how far it got
     ps = subprocess.run(['pgrep', '-f', str(small_bag)], capture_output=True, text=True)
     assert ps.stdout.strip() == '', 'a child process outlived the launcher'
+
+
+def test_process_group_confines_a_child_before_it_starts(tmp_path):
+    import os
+    import sys
+    from loopy_msgs_py.launcher import ProcessGroup
+    cpu = min(os.sched_getaffinity(0))
+    group = ProcessGroup(dict(os.environ), tmp_path)
+    probe = [sys.executable, '-c', 'import os; print(sorted(os.sched_getaffinity(0)))']
+    pinned, free = group.start('pinned', probe, {cpu}), group.start('free', probe)
+    assert pinned.proc.wait(30) == 0 and free.proc.wait(30) == 0
+    assert (tmp_path / 'pinned.log').read_text().strip() == f'[{cpu}]'
+    assert (tmp_path / 'free.log').read_text().strip() == str(sorted(os.sched_getaffinity(0)))
+    group.respawn(pinned)
+    assert pinned.proc.wait(30) == 0
+    assert (tmp_path / 'pinned.log').read_text().split() == [f'[{cpu}]'] * 2
