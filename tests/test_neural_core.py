@@ -79,14 +79,14 @@ def test_tracking_converges_from_perturbed_start(scene, mapped):
     axis = np.array([1.0, 1.0, 0.0]) / np.sqrt(2)
     T0[:3, :3] = Rotation.from_rotvec(np.deg2rad(3) * axis).as_matrix() @ T0[:3, :3]
     T0[:3, 3] += np.array([0.03, 0.0, 0.0]) @ np.eye(3)
-    cfg.tracking.iters, cfg.tracking.pixels, cfg.tracking.pixel_sampling = 100, 1500, 'gradient'
+    cfg.tracking.iters, cfg.tracking.pixels, cfg.tracking.pixel_sampling = 100, 5000, 'gradient'
     r = FrameTracker(cfg).track(m.cloud, m.decoders, f, T0)
     E = np.linalg.inv(P[i]) @ r.T_wc
     t_err = np.linalg.norm(E[:3, 3])
     r_err = np.degrees(np.linalg.norm(Rotation.from_matrix(E[:3, :3]).as_rotvec()))
-    # from 30 mm / 3 deg; measured 1.1 to 6.1 mm and 0.02 to 0.05 deg (the mapped model, and so the end
-    # point, shifts with torch's thread count and the tests run before this one)
-    assert t_err < 0.01 and r_err < 0.2, (t_err, r_err)
+    # 5000 pixels as the paper's TUM / ScanNet presets: over mapping seeds 0-2 this ends 0.7 to 2.2 mm off
+    # (1500 pixels: 1.4 to 7.7 mm, the lowest-loss pose of a small sample scatters)
+    assert t_err < 0.005 and r_err < 0.5, (t_err, r_err)
 
 
 def test_gradients_reach_features_and_encodings_not_frozen_decoder(scene, mapped):
