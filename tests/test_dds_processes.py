@@ -3,6 +3,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,7 +27,7 @@ def start(name, *ros_args, env, log=None):
 def stop(proc, timeout=30):
     proc.send_signal(2)
     out, _ = proc.communicate(timeout=timeout)
-    return open(proc.log_path).read() if proc.log_path else out
+    return Path(proc.log_path).read_text() if proc.log_path else out
 
 
 @pytest.fixture

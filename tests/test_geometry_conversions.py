@@ -156,3 +156,14 @@ def test_corrections_follow_the_newest_predecessor_and_round_trip():
     bad.poses[2].orientation.w = float('nan')
     with pytest.raises(ConversionError):
         ps.pose_array_to_corrections(bad)
+
+
+def test_tracked_frame_gives_submap_id_and_pose():
+    T = np.eye(4)
+    T[:3, 3] = [0.5, 0.0, -1.0]
+    sid, back = ps.tracked_frame_to_submap_pose(ps.matrix_to_pose_stamped(T, ps.ns_to_stamp(7), 'submap_12'))
+    assert sid == 12
+    np.testing.assert_allclose(back, T, atol=1e-12)
+    for frame in ('map', 'submap_x', 'submap_'):
+        with pytest.raises(ValueError, match='submap_<id>'):
+            ps.tracked_frame_to_submap_pose(ps.matrix_to_pose_stamped(T, ps.ns_to_stamp(7), frame))

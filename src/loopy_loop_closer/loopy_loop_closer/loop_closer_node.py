@@ -23,7 +23,8 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from loopy_msgs_py import topics
-from loopy_msgs_py.conversions.pose import corrections_to_pose_array, pose_stamped_to_matrix, stamp_to_ns
+from loopy_msgs_py.conversions.pose import (corrections_to_pose_array, stamp_to_ns,
+                                           tracked_frame_to_submap_pose)
 from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
@@ -65,9 +66,8 @@ class LoopCloserNode(Node):
 
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
-            sid = topics.submap_id(msg.header.frame_id)
-            self.poses[stamp_to_ns(msg.header.stamp)] = (sid, pose_stamped_to_matrix(msg))
-        except (ValueError, IndexError) as exc:
+            self.poses[stamp_to_ns(msg.header.stamp)] = tracked_frame_to_submap_pose(msg)
+        except ValueError as exc:
             self.get_logger().error(f'tracked frame rejected ({msg.header.frame_id!r}): {exc}')
             return
         self._drain()

@@ -31,7 +31,8 @@ from loopy_msgs_py import topics
 from loopy_msgs_py.conversions.model import cloud_state_to_msg, tensors_to_multiarray
 from loopy_msgs_py.conversions.pointcloud import xyz_rgb_to_cloud
 from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
-from loopy_msgs_py.conversions.pose import ns_to_stamp, pose_array_to_corrections, pose_stamped_to_matrix, stamp_to_ns
+from loopy_msgs_py.conversions.pose import (ns_to_stamp, pose_array_to_corrections, stamp_to_ns,
+                                           tracked_frame_to_submap_pose)
 from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
@@ -86,9 +87,8 @@ class MapperNode(Node):
 
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
-            submap_id = topics.submap_id(msg.header.frame_id)
-            self.poses[stamp_to_ns(msg.header.stamp)] = (submap_id, pose_stamped_to_matrix(msg))
-        except (ValueError, IndexError) as exc:
+            self.poses[stamp_to_ns(msg.header.stamp)] = tracked_frame_to_submap_pose(msg)
+        except ValueError as exc:
             self.get_logger().error(f'tracked frame rejected ({msg.header.frame_id!r}): {exc}')
 
     def _on_corrections(self, msg: PoseArray) -> None:
