@@ -33,6 +33,16 @@ def test_umeyama_recovers_rigid_transform():
     np.testing.assert_allclose(umeyama_rigid(src, src @ T[:3, :3].T + T[:3, 3]), T, atol=1e-10)
 
 
+def test_sim3_alignment_reports_a_shrunk_trajectory():
+    """A trajectory shrunk by 3 % needs a scale of 1/0.97; rigid ATE sees the shrink, Sim(3) ATE does not."""
+    gt = loop_trajectory(100)
+    s = np.arange(100) / 30
+    est = gt.copy()
+    est[:, :3, 3] *= 0.97
+    r = evaluate_trajectory(s, est, s, gt)
+    assert abs(r.sim3_scale - 1 / 0.97) < 1e-6 and r.ate_rmse_sim3_m < 1e-9 and r.ate_rmse_m > 1e-3
+
+
 def test_ate_of_transformed_ground_truth_is_zero():
     gt = loop_trajectory(100)
     s = np.arange(100) / 30

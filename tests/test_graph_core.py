@@ -48,6 +48,14 @@ def test_mapping_schedule_every_n_frames_and_at_every_keyframe():
     assert mapped == [0, 5, 7, 12]
 
 
+def test_every_submap_gets_local_keyframes_whatever_index_it_starts_at():
+    """Map every 2nd frame, keyframe every 4th: submaps starting at odd frames still get keyframes."""
+    s = MappingSchedule(2, 4)
+    starts = {0, 7, 13}
+    keyframes = [k for k in range(20) if s.step(k in starts) and s.keyframe]
+    assert keyframes == [0, 4, 7, 11, 13, 17]
+
+
 def test_new_submap_inherits_the_points_the_keyframe_sees_with_their_features():
     cfg = load_preset('cpu')
     subs = SubmapSet(cfg, make_decoders())

@@ -70,7 +70,10 @@ def test_mapping_five_frames_depth_l1_under_1cm_on_held_back_pixels(scene, mappe
     assert (res0.depth - f.depth[torch.as_tensor(pix)]).abs()[res0.valid].mean() > 2 * err.mean()
 
 
-def test_tracking_converges_from_perturbed_start(scene, mapped):
+@pytest.mark.parametrize('solver,iters', [('adam', 100), ('gauss_newton', 10)])
+def test_tracking_converges_from_perturbed_start(scene, mapped, solver, iters):
+    """Both solvers of Eq. 3 reach the true pose from 3 cm / 3 deg off: the paper's Adam in 100 iterations,
+    Levenberg-Marquardt in at most 10."""
     cfg, m = mapped
     P = scene[1]
     i = 12
@@ -79,13 +82,15 @@ def test_tracking_converges_from_perturbed_start(scene, mapped):
     axis = np.array([1.0, 1.0, 0.0]) / np.sqrt(2)
     T0[:3, :3] = Rotation.from_rotvec(np.deg2rad(3) * axis).as_matrix() @ T0[:3, :3]
     T0[:3, 3] += np.array([0.03, 0.0, 0.0]) @ np.eye(3)
-    cfg.tracking.iters, cfg.tracking.pixels, cfg.tracking.pixel_sampling = 100, 5000, 'gradient'
+    cfg.tracking.solver, cfg.tracking.iters = solver, iters
+    cfg.tracking.pixels, cfg.tracking.pixel_sampling = 5000, 'gradient'
     r = FrameTracker(cfg).track(m.cloud, m.decoders, f, T0)
     E = np.linalg.inv(P[i]) @ r.T_wc
     t_err = np.linalg.norm(E[:3, 3])
     r_err = np.degrees(np.linalg.norm(Rotation.from_matrix(E[:3, :3]).as_rotvec()))
-    # 5000 pixels as the paper's TUM / ScanNet presets: over mapping seeds 0-2 this ends 0.7 to 2.2 mm off
+    # 5000 pixels as the paper's TUM / ScanNet presets: over mapping seeds 0-2 Adam ends 0.7 to 2.2 mm off
     # (1500 pixels: 1.4 to 7.7 mm, the lowest-loss pose of a small sample scatters)
+    assert r.iterations <= iters and r.converged
     assert t_err < 0.005 and r_err < 0.5, (t_err, r_err)
 
 

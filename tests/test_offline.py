@@ -12,7 +12,8 @@ def test_loopy_offline_writes_trajectory_renders_and_metrics(tmp_path, small_bag
                 '--set', 'tracking.iters=3', 'mapping.iters=3', 'mapping.first_iters=10', timeout=300)
     metrics = json.loads((out / 'metrics.json').read_text())
     assert metrics == json.loads(r.stdout)
-    assert metrics['frames'] == 12 and metrics['points'] > 1000 and metrics['track_ms_per_iter'] > 0
+    assert metrics['frames'] == 12 and metrics['points'] > 1000 and metrics['track_s_mean'] > 0
+    assert metrics['tracking_mode'] == 'neural' and metrics['frames_fallback'] < 11 and 'ate_rmse_m' in metrics
     stamps, poses = read_tum_trajectory(out / 'trajectory.txt')
     assert len(stamps) == 12 and abs(poses[0] - __import__('numpy').eye(4)).max() < 1e-9   # starts at identity
     assert {p.name for p in (out / 'renders').iterdir()} == {

@@ -52,8 +52,16 @@ class TrackingConfig:
     lr_trans: float = 0.002
     outlier_factor: float = 10.0     # pixels whose depth residual exceeds this times the median are masked
     init: str = 'constant_velocity'  # initial guess: constant_velocity (paper), odometry, previous
+    odometry_method: str = 'legacy'  # init odometry: Open3D 'legacy' or 'tensor' hybrid RGB-D odometry
+    odometry_depth_max: float = 6.0  # m, depth beyond this is ignored by the odometry
     normalize_depth: bool = True     # divide the depth residual by the rendered depth std (Eq. 3)
     variance_floor: float = 1e-4     # m^2 added to the rendered variance, which is held constant (see deviations)
+    mode: str = 'neural'             # 'neural': the prior refined by the solver; 'odometry': the prior alone
+    solver: str = 'adam'             # 'adam' (paper) or 'gauss_newton' (Levenberg-Marquardt, see deviations)
+    lm_damping: float = 1e-3         # initial Levenberg-Marquardt damping (times diag(H))
+    huber_delta: float = 3.0         # IRLS: residuals below this times their median count as squares (Huber)
+    stop_rotation: float = 2e-4      # rad: stop when an update rotates less than this ...
+    stop_translation: float = 2e-4   # m: ... and moves less than this
 
 
 @dataclass
@@ -98,7 +106,8 @@ class SlamConfig:
         'tracking_pixels': ('tracking', 'pixels'), 'tracking_pixel_sampling': ('tracking', 'pixel_sampling'),
         'tracking_gradient_pool': ('tracking', 'gradient_pool'), 'lambda_t': ('tracking', 'lambda_t'),
         'dynamic_resolution': ('points', 'dynamic_resolution'),
-        'tracking_init': ('tracking', 'init'), 'tracking_lr': ('tracking', 'lr_rot'), 'tracking_lr_trans': ('tracking', 'lr_trans'),
+        'tracking_init': ('tracking', 'init'), 'tracking_solver': ('tracking', 'solver'), 'tracking_mode': ('tracking', 'mode'),
+        'odometry_method': ('tracking', 'odometry_method'), 'odometry_depth_max': ('tracking', 'odometry_depth_max'), 'tracking_lr': ('tracking', 'lr_rot'), 'tracking_lr_trans': ('tracking', 'lr_trans'),
     }
 
     def apply(self, params: dict) -> 'SlamConfig':

@@ -2,8 +2,9 @@
 
 h (geometry): occupancy logit from PE(x) and the interpolated geometry feature, 5 layers of width 32, a skip
 at layer 2, the feature injected at every layer (NICE-SLAM's fine-decoder layout). Pretrained, frozen in SLAM.
-g (colour): RGB from PE(x) and the interpolated colour feature, 5 layers of width 128, Softplus, optimised
-during mapping. Both PEs stay learnable (paper Sec. 3.1). Parameters are stored as plain typed arrays
+g (colour): RGB from PE(x) and the interpolated colour feature, 5 layers of width 128, ReLU (as NICE-SLAM's
+decoders; Softplus cost 2.7x the time, docs/deviations.md), optimised during mapping. Both PEs stay
+learnable (paper Sec. 3.1). Parameters are stored as plain typed arrays
 (safetensors), never pickles.
 """
 from __future__ import annotations
@@ -36,14 +37,14 @@ class FeatureMLP(nn.Module):
     """MLP on PE(x) with the interpolated feature added at every layer and PE(x) re-fed after a skip layer."""
 
     def __init__(self, pe: GaussianFourierFeatures, feature_dim: int, hidden: int, layers: int, out_dim: int,
-                 skips=(2,), activation: str = 'relu'):
+                 skips=(2,)):
         super().__init__()
         self.pe, self.skips = pe, set(skips)
         ins = [pe.dim] + [hidden + (pe.dim if i in self.skips else 0) for i in range(layers - 1)]
         self.linears = nn.ModuleList(nn.Linear(i, hidden) for i in ins)
         self.feature_linears = nn.ModuleList(nn.Linear(feature_dim, hidden) for _ in range(layers))
         self.out = nn.Linear(hidden, out_dim)
-        self.act = nn.ReLU() if activation == 'relu' else nn.Softplus(beta=100)
+        self.act = nn.ReLU()
 
     def forward(self, x: torch.Tensor, feature: torch.Tensor) -> torch.Tensor:
         e = self.pe(x)
@@ -59,10 +60,8 @@ class Decoders(nn.Module):
     def __init__(self, feature_dim: int = 32, seed: int = 0):
         super().__init__()
         g = torch.Generator().manual_seed(seed)
-        self.geometry = FeatureMLP(GaussianFourierFeatures(16, 1.0, g), feature_dim, 32, 5, 1, skips=(2,),
-                                   activation='relu')
-        self.color = FeatureMLP(GaussianFourierFeatures(16, 1.0, g), feature_dim, 128, 5, 3, skips=(2,),
-                                activation='softplus')
+        self.geometry = FeatureMLP(GaussianFourierFeatures(16, 1.0, g), feature_dim, 32, 5, 1, skips=(2,))
+        self.color = FeatureMLP(GaussianFourierFeatures(16, 1.0, g), feature_dim, 128, 5, 3, skips=(2,))
 
     def occupancy_logit(self, x: torch.Tensor, f_geo: torch.Tensor) -> torch.Tensor:
         return self.geometry(x, f_geo).squeeze(-1)

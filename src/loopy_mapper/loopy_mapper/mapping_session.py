@@ -30,7 +30,7 @@ class MappingSession:
         torch.manual_seed(cfg.seed)
         self.decoders = make_decoders(cfg.points.feature_dim, cfg.seed, cfg.device)
         self.submaps = SubmapSet(cfg, self.decoders)
-        self.schedule = MappingSchedule(cfg.mapping.every)
+        self.schedule = MappingSchedule(cfg.mapping.every, cfg.mapping.keyframe_every)
         self.frames = 0
         self.mapped = 0
         self._colors: dict[int, np.ndarray] = {}      # colours of completed submaps (they no longer change)
@@ -66,7 +66,7 @@ class MappingSession:
         iters = self.cfg.mapping.first_iters if self.mapped == 0 else self.cfg.mapping.iters
         with torch.enable_grad():
             info = active.mapper.map(pf, T_local, index, iters=iters,
-                                     is_keyframe=new_submap or index % self.cfg.mapping.keyframe_every == 0)
+                                     is_keyframe=self.schedule.keyframe)
         self.mapped += 1
         info.update(submap=active.id, inherited=len(active.inherited), iters=iters)
         return info

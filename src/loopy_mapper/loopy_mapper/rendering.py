@@ -21,6 +21,7 @@ class RenderResult:
     variance: torch.Tensor    # (R,)
     valid: torch.Tensor       # (R,) bool: at least min_valid_samples samples had neighbours
     weights: torch.Tensor | None = None   # (R, S) volume-rendering weights
+    samples: torch.Tensor | None = None   # (R, S, 3) sample positions, a leaf requiring grad (sample_grad)
 
 
 def sample_depths(depth_obs: torch.Tensor, cfg: RenderConfig) -> torch.Tensor:
@@ -53,18 +54,23 @@ def decode_and_composite(decoders: Decoders, x: torch.Tensor, z: torch.Tensor, f
 
 def render_rays(cloud: NeuralPointCloud, decoders: Decoders, origins: torch.Tensor, dirs: torch.Tensor,
                 depth_obs: torch.Tensor, r_query: np.ndarray, cfg: RenderConfig, k: int = 8,
-                min_neighbors: int = 2, with_color: bool = True) -> RenderResult:
+                min_neighbors: int = 2, with_color: bool = True, sample_grad: bool = False) -> RenderResult:
     """Render rays whose samples may move (tracking): neighbours are searched at the current positions and
-    the interpolation stays differentiable in the sample positions."""
+    the interpolation stays differentiable in the sample positions (``sample_grad``: with respect to the
+    samples themselves, returned as ``samples``, rather than to the origins and directions)."""
     z = sample_depths(depth_obs, cfg)
     x = origins[:, None, :] + z[..., None] * dirs[:, None, :]
+    if sample_grad:
+        x = x.detach().requires_grad_(True)
     xf = x.reshape(-1, 3)
     nb = cloud.neighbours(xf.detach().cpu().numpy(), np.repeat(r_query, cfg.samples), k)
     f_geo = cloud.interpolate(xf, nb, cloud.f_geo)
     valid = nb.valid(min_neighbors).to(x.device).reshape(z.shape)
     if not with_color or torch.is_grad_enabled():
         f_col = cloud.interpolate(xf, nb, cloud.f_col) if with_color else None
-        return decode_and_composite(decoders, x, z, f_geo, f_col, valid.float(), cfg)
+        res = decode_and_composite(decoders, x, z, f_geo, f_col, valid.float(), cfg)
+        res.samples = x if sample_grad else None
+        return res
     # Inference: the colour decoder (the costly one) only where the volume-rendering weight is not
     # negligible; what is left out changes a colour by at most samples * weight_floor.
     res = decode_and_composite(decoders, x, z, f_geo, None, valid.float(), cfg)

@@ -147,6 +147,8 @@ def run(a) -> int:
             cpus = None
             if exe == 'tracker_node':
                 extra += ['-p', f'lockstep:={str(lockstep).lower()}']
+                if a.tracking:
+                    extra += ['-p', f'tracking_mode:={a.tracking}']
                 # Open3D's odometry sums in parallel (TBB, one thread per allowed CPU) in a run-dependent
                 # order; on one CPU the sums, and so a lockstep run, repeat exactly
                 cpus = {min(os.sched_getaffinity(0))} if lockstep else None
@@ -286,6 +288,9 @@ def collect_metrics(out: Path, bag: Path, wall_s: float, ran: list[str], missing
     m = {'frames_in': summary.get('frames_published', 0), 'wall_s': round(wall_s, 3),
          'nodes_run': ran, 'nodes_missing': missing}
     m.update(extract_outputs(out, bag))
+    stats = out / 'tracker' / 'tracking_stats.json'
+    if stats.exists():        # frames_fallback, track_iters_mean, track_s_mean, tracking_mode
+        m.update(json.loads(stats.read_text()))
     m['fps'] = round(m['frames_tracked'] / wall_s, 3) if wall_s > 0 else 0.0
     m['frames_dropped'] = max(m['frames_in'] - m['frames_tracked'], 0)    # live mode keeps the newest frame only
     return m
@@ -304,6 +309,9 @@ def main(argv=None) -> int:
     r.add_argument('--start-offset', type=float, default=0.0, help='skip this many seconds of the bag')
     r.add_argument('--duration', type=float, default=0.0, help='replay only this many seconds (0: to the end)')
     r.add_argument('--no-loop-closure', action='store_true', help='do not start the loop closer')
+    r.add_argument('--tracking', choices=('neural', 'odometry'), default=None,
+                   help="tracker_node's tracking_mode: the motion prior refined by the solver, or the prior alone "
+                        '(default: the preset\'s)')
     r.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or by pid)')
     r.add_argument('--no-finalize', action='store_true', help='skip fusion, refinement and the mesh at the end')
     r.add_argument('--finalize-timeout', type=float, default=1800.0, help='seconds the mapper may take to finalize')

@@ -57,5 +57,6 @@ def extract_outputs(out: Path, bag: Path) -> dict:
         gt_s, gt_p = read_ground_truth(bag)
         est_s, est_p = read_tum_trajectory(traj)
         if len(gt_s) >= 3 and len(est_s) >= 3:
-            m['ate_rmse_m'] = evaluate_trajectory(est_s, est_p, gt_s, gt_p).ate_rmse_m
+            tr = evaluate_trajectory(est_s, est_p, gt_s, gt_p)
+            m.update(ate_rmse_m=tr.ate_rmse_m, sim3_scale=tr.sim3_scale, ate_rmse_sim3_m=tr.ate_rmse_sim3_m)
     return m

@@ -2,8 +2,10 @@
 
 The paper starts each frame from a constant-velocity guess. With the few iterations a CPU affords, an error
 of a centimetre in that guess is not recovered and compounds (measured, docs/deviations.md), so the
-``odometry`` option starts instead from Open3D's frame-to-frame RGB-D odometry (hybrid photometric +
-geometric, 8 ms per QVGA frame here), falling back to constant velocity when odometry fails.
+``odometry`` option starts instead from Open3D's frame-to-frame hybrid (photometric + geometric) RGB-D
+odometry, falling back to constant velocity when odometry fails. Two Open3D implementations are offered:
+``legacy`` (``pipelines.odometry.compute_rgbd_odometry``) and ``tensor`` (``t.pipelines.odometry``);
+bench/bench_motion_prior.py measures them.
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ import open3d.core as o3c
 from loopy_msgs_py.camera_model import Intrinsics
 
 MODES = ('constant_velocity', 'odometry', 'previous')
+METHODS = ('legacy', 'tensor')
 
 
 def constant_velocity(prev: np.ndarray, prev2: np.ndarray | None) -> np.ndarray:
@@ -22,25 +25,52 @@ def constant_velocity(prev: np.ndarray, prev2: np.ndarray | None) -> np.ndarray:
 
 
 class MotionPrior:
-    def __init__(self, mode: str = 'constant_velocity', min_fitness: float = 0.3, depth_max: float = 6.0):
+    def __init__(self, mode: str = 'constant_velocity', method: str = 'legacy',
+                 iterations: tuple[int, ...] = (20, 10, 5), depth_min: float = 0.1, depth_max: float = 6.0,
+                 min_fitness: float = 0.3):
         if mode not in MODES:
             raise ValueError(f'tracking init must be one of {MODES}, got {mode!r}')
-        self.mode, self.min_fitness, self.depth_max = mode, min_fitness, depth_max
+        if method not in METHODS:
+            raise ValueError(f'odometry method must be one of {METHODS}, got {method!r}')
+        self.mode, self.method, self.min_fitness = mode, method, min_fitness
+        self.iterations = tuple(int(i) for i in iterations)
+        self.depth_min, self.depth_max = depth_min, depth_max
         self._prev_rgbd = None
         self._K = None
         self.odometry_failures = 0
-        self._criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in (6, 3, 1)]
+
+    @staticmethod
+    def from_config(tc) -> 'MotionPrior':
+        """From a loopy_mapper.config.TrackingConfig."""
+        return MotionPrior(tc.init, tc.odometry_method, depth_max=tc.odometry_depth_max)
 
     def _rgbd(self, rgb_u8: np.ndarray, depth_m: np.ndarray):
         depth = np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32)
+        if self.method == 'legacy':
+            return o3d.geometry.RGBDImage.create_from_color_and_depth(
+                o3d.geometry.Image(np.ascontiguousarray(rgb_u8)), o3d.geometry.Image(np.ascontiguousarray(depth)),
+                depth_scale=1.0, depth_trunc=self.depth_max, convert_rgb_to_intensity=True)
         return o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb_u8))),
                                         o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth))))
 
     def _odometry(self, cur) -> np.ndarray | None:
         """T_prev_cur, or None when odometry does not converge to a well-supported motion."""
+        if self.method == 'legacy':
+            opt = o3d.pipelines.odometry.OdometryOption(iteration_number_per_pyramid_level=o3d.utility.IntVector(
+                list(self.iterations)), depth_min=self.depth_min, depth_max=self.depth_max)
+            ok, T, info = o3d.pipelines.odometry.compute_rgbd_odometry(
+                cur, self._prev_rgbd, self._K, np.eye(4), o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(),
+                opt)
+            # the information matrix's last diagonal entry counts the correspondences: as a fitness, per
+            # pixel with depth in range
+            depth = np.asarray(cur.depth)
+            in_range = int(((depth > self.depth_min) & (depth < self.depth_max)).sum())
+            fitness = info[5, 5] / in_range if in_range else 0.0
+            return T if ok and fitness >= self.min_fitness and np.all(np.isfinite(T)) else None
         try:
             res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
-                cur, self._prev_rgbd, self._K, o3c.Tensor(np.eye(4)), 1.0, self.depth_max, self._criteria,
+                cur, self._prev_rgbd, self._K, o3c.Tensor(np.eye(4)), 1.0, self.depth_max,
+                [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in self.iterations],
                 o3d.t.pipelines.odometry.Method.Hybrid)
         except RuntimeError:
             return None
@@ -49,12 +79,17 @@ class MotionPrior:
             return None
         return T
 
+    def _intrinsic(self, intr: Intrinsics):
+        if self.method == 'legacy':
+            return o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
+        return o3c.Tensor(intr.K.astype(np.float64))
+
     def guess(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, poses: list[np.ndarray]) -> np.ndarray:
         """Initial camera-to-world pose of this frame given the poses tracked so far (at least one)."""
         if self.mode == 'odometry':
             cur = self._rgbd(rgb_u8, depth_m)
             if self._K is None:
-                self._K = o3c.Tensor(intr.K.astype(np.float64))
+                self._K = self._intrinsic(intr)
             T_rel = self._odometry(cur) if self._prev_rgbd is not None and poses else None
             if T_rel is None and self._prev_rgbd is not None and poses:
                 self.odometry_failures += 1

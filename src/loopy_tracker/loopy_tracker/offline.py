@@ -1,7 +1,11 @@
-"""loopy-offline: track and map one growing neural point cloud over a sequence, without ROS.
+"""loopy-offline: the graph's tracking and mapping sessions driven in one process, without ROS.
 
-No submaps and no loop closure yet (those come with the graph); the SLAM never reads ground truth: the
-first pose is the identity (or --start-pose), and evaluation aligns the trajectory afterwards.
+The same ``TrackingSession`` and ``MappingSession`` the nodes run, fed in the lockstep order of
+``loopy-slam run``: frame j is tracked against the model of the last frame mapped before j - lag
+(``lockstep_model_lag``), and every mapped frame's model is handed over as the mapper node publishes it.
+Submaps, the mapping schedule and the motion prior are the product's; loop closure and the end of capture are
+not run here yet. The SLAM never reads ground truth: the first pose is the identity, and evaluation (when the
+source has ground truth) aligns the trajectory afterwards.
 """
 from __future__ import annotations
 
@@ -17,13 +21,12 @@ import numpy as np
 import torch
 
 from loopy_mapper.config import load_preset
-from loopy_mapper.decoders import make_decoders
 from loopy_mapper.frame import prepare_frame
-from loopy_mapper.mapping import Mapper
+from loopy_mapper.mapping_session import MappingSession
 from loopy_mapper.rendering import render_frame
+from loopy_msgs_py.presets import preset_params
 
-from .motion_prior import MotionPrior
-from .tracking import FrameTracker
+from .session import TrackingSession
 
 
 def open_frames(path: str, max_frames: int = 0):
@@ -43,64 +46,76 @@ def open_frames(path: str, max_frames: int = 0):
         yield f
 
 
+def trajectory_metrics(source: str, stamps, poses) -> dict:
+    """ATE keys against the source's ground truth, or nothing when it has none."""
+    from loopy_msgs_py.evaluation.cli import load_ground_truth
+    from loopy_msgs_py.evaluation.trajectory_metrics import evaluate_trajectory
+    try:
+        gt = load_ground_truth(source)
+        r = evaluate_trajectory(stamps, poses, *gt)
+    except (FileNotFoundError, ValueError, KeyError):
+        return {}
+    return {k: r.to_dict()[k] for k in ('ate_rmse_m', 'sim3_scale', 'ate_rmse_sim3_m', 'rpe_trans_rmse_m',
+                                        'rpe_rot_rmse_deg')}
+
+
 def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu', max_frames: int = 0,
-                render_every: int = 50, start_pose: np.ndarray | None = None, overrides: dict | None = None,
+                render_every: int = 50, overrides: dict | None = None, tracking: str | None = None,
                 log=print) -> dict:
+    params = {**preset_params(preset), **(overrides or {})}
     cfg = load_preset(preset, overrides)
     cfg.device = device
+    if tracking:
+        cfg.tracking.mode = tracking
     torch.manual_seed(cfg.seed)
     out.mkdir(parents=True, exist_ok=True)
-    decoders = make_decoders(cfg.points.feature_dim, cfg.seed, device)
-    mapper = Mapper(cfg, decoders)
-    tracker = FrameTracker(cfg)
-    prior = MotionPrior(cfg.tracking.init)
-    stamps, poses, kept = [], [], {}
-    track_log = ['frame,stamp,loss,valid_rays']
-    t_track = t_map = 0.0
-    n_track_iters = n_map_iters = 0
-    t0 = time.monotonic()
+    lag = int(params.get('lockstep_model_lag', 0))
+    tracker = TrackingSession(cfg, float(params.get('submap_translation_m', 0.3)),
+                              float(params.get('submap_rotation_deg', 20.0)))
+    mapper = MappingSession(cfg)
+    models: dict[int, object] = {}
+    kept = {}
+    t_map, t0 = 0.0, time.monotonic()
     for k, f in enumerate(open_frames(source, max_frames)):
-        pf = prepare_frame(f.rgb, f.depth, f.intrinsics, cfg.points, device)
-        guess = prior.guess(f.rgb, f.depth, f.intrinsics, poses)
-        if k == 0:
-            T = np.eye(4) if start_pose is None else start_pose
-            iters = cfg.mapping.first_iters
-        else:
-            ts = time.monotonic()
-            res = tracker.track(mapper.cloud, decoders, pf, guess)
-            T = res.T_wc
-            track_log.append(f'{k},{f.stamp:.6f},{res.loss:.6f},{res.valid_rays}')
-            t_track += time.monotonic() - ts
-            n_track_iters += cfg.tracking.iters
-            iters = cfg.mapping.iters
-        if k % cfg.mapping.every == 0:
-            ts = time.monotonic()
-            info = mapper.map(pf, T, k, iters=iters, is_keyframe=k % cfg.mapping.keyframe_every == 0)
+        stamp = int(round(f.stamp * 1e9))
+        need = tracker.last_mapping_stamp(k, lag)
+        if need is not None:
+            tracker.model = models[need]
+        tf = tracker.track(f.rgb, f.depth, f.intrinsics, stamp)
+        ts = time.monotonic()
+        info = mapper.add_frame(stamp, f.rgb, f.depth, f.intrinsics, tf.T_local, tf.new_submap)
+        if info is not None:
+            sub = mapper.submaps.active
+            models[stamp] = tracker.make_model(sub.cloud.state(), mapper.decoders.arrays(), sub.id, stamp)
+            for old in sorted(models)[:-lag - 2]:
+                del models[old]
             t_map += time.monotonic() - ts
-            n_map_iters += iters
-            if k % (cfg.mapping.every * 10) == 0:
-                log(f'frame {k}: {info["points"]} points, map loss {info["loss"]:.4f}, '
-                    f'{(time.monotonic() - t0) / (k + 1):.2f} s/frame')
-        stamps.append(f.stamp)
-        poses.append(T)
+            if mapper.mapped % 10 == 1:
+                log(f'frame {k}: submap {info["submap"]}, {info["points"]} points, window {info["window"]}, '
+                    f'map loss {info["loss"]:.4f}, {(time.monotonic() - t0) / (k + 1):.2f} s/frame')
         if render_every and k % render_every == 0:
-            kept[k] = pf
+            kept[k] = (f, tf.submap_id, tf.T_local)
     wall = time.monotonic() - t0
     from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
+    stamps = [x.stamp_ns * 1e-9 for x in tracker.frames]
+    poses = tracker.map_poses()
     write_tum_trajectory(out / 'trajectory.txt', stamps, poses)
-    (out / 'tracking.csv').write_text('\n'.join(track_log) + '\n')
+    (out / 'tracking.csv').write_text('frame,stamp,submap,loss,valid_rays,iterations,track_s,fallback\n' + ''.join(
+        f'{x.index},{x.stamp_ns * 1e-9:.6f},{x.submap_id},{x.loss:.6f},{x.valid_rays},{x.iterations},'
+        f'{x.track_s:.4f},{x.fallback}\n' for x in tracker.frames))
     renders = out / 'renders'
     renders.mkdir(exist_ok=True)
-    for k, pf in kept.items():
-        depth, color, _ = render_frame(mapper.cloud, decoders, pf, poses[k], cfg.render)
+    for k, (f, sid, T) in kept.items():
+        pf = prepare_frame(f.rgb, f.depth, f.intrinsics, cfg.points, device)
+        depth, color, _ = render_frame(mapper.submaps.submaps[sid].cloud, mapper.decoders, pf, T, cfg.render)
         cv2.imwrite(str(renders / f'{k:05d}_color.png'), color[..., ::-1])
         cv2.imwrite(str(renders / f'{k:05d}_depth.png'), np.clip(depth * 1000, 0, 65535).astype(np.uint16))
-        cv2.imwrite(str(renders / f'{k:05d}_input.png'), pf.rgb_u8[..., ::-1])
+        cv2.imwrite(str(renders / f'{k:05d}_input.png'), f.rgb[..., ::-1])
     n = len(poses)
-    metrics = {'frames': n, 'wall_s': wall, 's_per_frame': wall / max(n, 1), 'points': len(mapper.cloud),
-               'track_ms_per_iter': 1e3 * t_track / max(n_track_iters, 1),
-               'map_ms_per_iter': 1e3 * t_map / max(n_map_iters, 1),
-               'odometry_failures': prior.odometry_failures,
+    metrics = {'frames': n, 'wall_s': wall, 's_per_frame': wall / max(n, 1),
+               'points': sum(len(s.cloud) for s in mapper.submaps.submaps), 'submaps': len(mapper.submaps.submaps),
+               'mapped': mapper.mapped, 'map_s_mean': t_map / max(mapper.mapped, 1), **tracker.stats(),
+               'odometry_failures': tracker.prior.odometry_failures, **trajectory_metrics(source, stamps, poses),
                'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 'preset': preset,
                'device': device}
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
@@ -116,6 +131,8 @@ def main(argv=None) -> int:
     ap.add_argument('--max-frames', type=int, default=0)
     ap.add_argument('--render-every', type=int, default=50, help='render every Nth frame (0: none)')
     ap.add_argument('--threads', type=int, default=0, help='torch threads (0: leave as is)')
+    ap.add_argument('--tracking', choices=('neural', 'odometry'), default=None,
+                    help='the motion prior refined by the solver, or the prior alone (default: the preset\'s)')
     ap.add_argument('--set', nargs='*', default=[], metavar='KEY=VALUE',
                     help='override preset values, e.g. tracking.iters=30 mapping_pixels=3000')
     a = ap.parse_args(argv)
@@ -123,7 +140,7 @@ def main(argv=None) -> int:
         torch.set_num_threads(a.threads)
     overrides = dict(kv.split('=', 1) for kv in a.set)
     m = run_offline(a.source, Path(a.out), a.preset, a.device, a.max_frames, a.render_every, overrides=overrides,
-                    log=lambda s: print(s, file=sys.stderr))
+                    tracking=a.tracking, log=lambda s: print(s, file=sys.stderr))
     print(json.dumps(m, indent=2))
     return 0
 

@@ -6,6 +6,7 @@ Poses are tracked in the active submap's frame (the frame its points were mapped
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,9 @@ class TrackedFrame:
     tracked: bool               # False: no model yet, the pose is the motion prior's guess
     loss: float
     valid_rays: int
+    iterations: int = 0         # solver iterations run
+    fallback: str = ''          # why the pose is the motion prior's guess ('' = the solver's pose)
+    track_s: float = 0.0        # seconds the guess and the solver took
 
 
 @dataclass
@@ -51,7 +55,7 @@ class TrackingSession:
         self.cfg = cfg
         self.theta, self.sigma = submap_translation_m, submap_rotation_deg
         self.tracker = FrameTracker(cfg)
-        self.prior = MotionPrior(cfg.tracking.init)
+        self.prior = MotionPrior.from_config(cfg.tracking)
         self.start_pose = np.eye(4) if start_pose is None else start_pose
         self.model: Model | None = None
         self.local_poses: list[np.ndarray] = []
@@ -59,7 +63,7 @@ class TrackingSession:
         self.submap_id = -1
         self.keyframe_local: np.ndarray | None = None
         self.corrections: dict[int, np.ndarray] = {}     # T_map<-submap from the loop closer
-        self.schedule = MappingSchedule(cfg.mapping.every)
+        self.schedule = MappingSchedule(cfg.mapping.every, cfg.mapping.keyframe_every)
 
     def make_model(self, cloud_state: dict, decoder_arrays: dict, submap_id: int, stamp_ns: int) -> Model:
         """A received model, ready to track against (assign it to ``model``)."""
@@ -77,17 +81,21 @@ class TrackingSession:
 
     def track(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, stamp_ns: int) -> TrackedFrame:
         k = len(self.frames)
+        t0 = time.perf_counter()
         guess = self.prior.guess(rgb_u8, depth_m, intr, self.local_poses)
-        loss, valid, tracked = float('nan'), 0, False
+        loss, valid, tracked, iters, fallback = float('nan'), 0, False, 0, ''
         if k == 0:
             T = self.start_pose.copy()
+        elif self.cfg.tracking.mode == 'odometry':
+            T, fallback = guess, 'odometry mode'
         elif self.model is None or len(self.model.cloud) == 0:
-            T = guess
+            T, fallback = guess, 'no model yet'
         else:
             pf = prepare_frame(rgb_u8, depth_m, intr, self.cfg.points, self.cfg.device)
             with torch.enable_grad():
                 res = self.tracker.track(self.model.cloud, self.model.decoders, pf, guess)
-            T, loss, valid, tracked = res.T_wc, res.loss, res.valid_rays, True
+            T, loss, valid, tracked, iters = res.T_wc, res.loss, res.valid_rays, True, res.iterations
+            fallback = '' if res.converged else 'solver did not improve on the guess'
         self.local_poses.append(T)
         new_submap = k == 0 or needs_new_submap(T, self.keyframe_local, self.theta, self.sigma)
         if new_submap:
@@ -95,9 +103,18 @@ class TrackingSession:
             self.keyframe_local = T.copy()
         mapping = self.schedule.step(new_submap)
         f = TrackedFrame(k, stamp_ns, self.correction(self.submap_id) @ T, T, self.submap_id, new_submap, mapping,
-                         tracked, loss, valid)
+                         tracked, loss, valid, iters, fallback, time.perf_counter() - t0)
         self.frames.append(f)
         return f
+
+    def stats(self) -> dict:
+        """Tracking health over the stream so far (metrics.json keys)."""
+        fr = self.frames[1:]                     # frame 0 is the start pose, not tracked
+        solved = [f for f in fr if f.tracked]
+        return {'tracking_mode': self.cfg.tracking.mode, 'tracking_solver': self.cfg.tracking.solver,
+                'frames_fallback': sum(1 for f in fr if f.fallback),
+                'track_iters_mean': float(np.mean([f.iterations for f in solved])) if solved else 0.0,
+                'track_s_mean': float(np.mean([f.track_s for f in fr])) if fr else 0.0}
 
     def correction(self, submap_id: int) -> np.ndarray:
         """T_map<-submap (loopy_msgs_py.corrections)."""

@@ -12,6 +12,7 @@ the last mapped frame, and acknowledges each frame on ``ack_topic`` so the playe
 """
 from __future__ import annotations
 
+import json
 import time
 from collections import deque
 from pathlib import Path
@@ -187,8 +188,11 @@ class TrackerNode(Node):
         if not f.tracked and f.index > 0:
             self.get_logger().warning(f'frame {f.index}: no model yet, pose from the motion prior only')
         if f.index % 30 == 0:
-            self.get_logger().info(f'frame {f.index}: loss {f.loss:.4f}, {f.valid_rays} rays, '
-                                   f'{self.t_track / (f.index + 1):.2f} s/frame, {self.dropped} dropped')
+            st = self.session.stats()
+            self.get_logger().info(f'frame {f.index}: loss {f.loss:.4f}, {f.valid_rays} rays, {f.iterations} '
+                                   f'iterations{", fallback: " + f.fallback if f.fallback else ""}; '
+                                   f'{self.t_track / (f.index + 1):.2f} s/frame, {st["frames_fallback"]} fallbacks, '
+                                   f'{self.dropped} dropped')
 
     def finish(self) -> None:
         frames = self.session.frames
@@ -199,6 +203,7 @@ class TrackerNode(Node):
             out = Path(self.output_dir) / 'tracker'
             out.mkdir(parents=True, exist_ok=True)
             write_tum_trajectory(out / 'trajectory.txt', [x.stamp_ns * 1e-9 for x in frames], self.session.map_poses())
+            (out / 'tracking_stats.json').write_text(json.dumps(self.session.stats(), indent=2) + '\n')
             self.get_logger().info(f'trajectory saved to {out / "trajectory.txt"}')
 
 

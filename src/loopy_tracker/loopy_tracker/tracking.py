@@ -1,8 +1,16 @@
 """Frame-to-model tracking (Eq. 3): the camera pose that re-renders the observed depth and colour.
 
-The pose is a quaternion and a translation (camera-to-world), optimised with Adam from an initial guess
-(motion_prior); the loss is sum |D - D^| / sqrt(S^_D) + lambda_t |I - I^| over a fixed set of pixels, with pixels
-whose depth residual is far above the median masked as outliers; the lowest-loss pose is kept.
+The objective is the paper's: sum |D - D^| / sqrt(S^_D) + lambda_t |I - I^| over sampled pixels, pixels whose
+depth residual is far above the median masked as outliers. Two solvers minimise it from an initial guess
+(motion_prior):
+
+- ``adam`` (the paper's): a quaternion and a translation optimised with Adam; the lowest-loss pose is kept.
+- ``gauss_newton``: Levenberg-Marquardt over a 6-dof increment (rotation about the camera centre, then
+  translation) with per-ray residuals D - D^ / sigma and sqrt(lambda_t) (I - I^), IRLS weights that turn the
+  squared residuals into the paper's L1 (Huber), and Jacobians by the chain rule: autograd gives each ray's
+  residual gradient with respect to its own sample positions (one batched backward pass), and those move
+  with the pose as dx = dt + dw x (x - t). Neighbours are searched again at every iteration. It converges in
+  a handful of iterations where Adam needs tens to hundreds (docs/deviations.md).
 """
 from __future__ import annotations
 
@@ -18,6 +26,8 @@ from loopy_mapper.frame import PreparedFrame, sample_pixels
 from loopy_mapper.neural_point_cloud import NeuralPointCloud
 from loopy_mapper.rendering import render_rays
 
+SOLVERS = ('adam', 'gauss_newton')
+
 
 def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
     """(x, y, z, w) -> 3x3, differentiable; q need not be normalised."""
@@ -32,51 +42,134 @@ def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
 class TrackingResult:
     T_wc: np.ndarray
     loss: float
-    iterations: int
+    iterations: int             # iterations actually run
     valid_rays: int
+    converged: bool = True      # False: the solver stopped without improving on the guess (pose = guess)
 
 
 class FrameTracker:
     def __init__(self, cfg: SlamConfig):
         self.cfg = cfg
         self.rng = np.random.default_rng(cfg.seed + 1)
+        if cfg.tracking.solver not in SOLVERS:
+            raise ValueError(f'tracking solver must be one of {SOLVERS}, got {cfg.tracking.solver!r}')
 
     def track(self, cloud: NeuralPointCloud, decoders: Decoders, frame: PreparedFrame, init_T_wc: np.ndarray,
               iters: int | None = None) -> TrackingResult:
-        tc, rc, pc = self.cfg.tracking, self.cfg.render, self.cfg.points
+        tc = self.cfg.tracking
         iters = tc.iters if iters is None else iters
-        dev = frame.depth.device
         pix = sample_pixels(frame, tc.pixels, self.rng, tc.pixel_sampling, tc.gradient_pool)
-        idx = torch.as_tensor(pix, device=dev)
-        d_obs, c_obs, dirs_cam = frame.depth[idx], frame.rgb[idx], frame.dirs_cam[idx]
-        r_query = 2 * frame.r_add[pix]
+        solve = self._gauss_newton if tc.solver == 'gauss_newton' else self._adam
+        return solve(cloud, decoders, frame, pix, init_T_wc, max(iters, 1))
+
+    def _render(self, cloud, decoders, frame, pix, R, t, with_color=True):
+        idx = torch.as_tensor(pix, device=frame.depth.device)
+        rc, pc = self.cfg.render, self.cfg.points
+        return render_rays(cloud, decoders, t.expand(len(pix), 3), frame.dirs_cam[idx] @ R.T, frame.depth[idx],
+                           2 * frame.r_add[pix], rc, pc.knn, pc.min_neighbors, with_color=with_color)
+
+    def _residuals(self, res, frame, pix):
+        """Per-ray depth residual / sigma, colour residual (R, 3) and the inlier mask (Eq. 3 and its mask)."""
+        tc = self.cfg.tracking
+        idx = torch.as_tensor(pix, device=frame.depth.device)
+        d_obs, c_obs = frame.depth[idx], frame.rgb[idx]
+        depth_err = res.depth - d_obs
+        valid = res.valid
+        if valid.sum() < 10:
+            return None
+        med = depth_err.detach().abs()[valid].median()
+        valid = valid & (depth_err.detach().abs() < tc.outlier_factor * med.clamp(min=1e-3))
+        sigma = torch.sqrt(res.variance.detach() + tc.variance_floor) if tc.normalize_depth else 1.0
+        return depth_err / sigma, res.color - c_obs, valid
+
+    def _adam(self, cloud, decoders, frame, pix, init_T_wc, iters) -> TrackingResult:
+        tc = self.cfg.tracking
+        dev = frame.depth.device
         q = torch.tensor(Rotation.from_matrix(init_T_wc[:3, :3]).as_quat(), dtype=torch.float32, device=dev,
                          requires_grad=True)
         t = torch.tensor(init_T_wc[:3, 3], dtype=torch.float32, device=dev, requires_grad=True)
         opt = torch.optim.Adam([{'params': [q], 'lr': tc.lr_rot}, {'params': [t], 'lr': tc.lr_trans}])
-        best = (float('inf'), init_T_wc.copy(), 0)
-        for it in range(max(iters, 1)):
+        best = (float('inf'), init_T_wc.copy(), 0, 0)
+        it = 0
+        for it in range(iters):
             R = quat_to_matrix(q)
-            res = render_rays(cloud, decoders, t.expand(len(pix), 3), dirs_cam @ R.T, d_obs, r_query, rc,
-                              pc.knn, pc.min_neighbors)
-            depth_err = (res.depth - d_obs).abs()
-            valid = res.valid
-            if valid.sum() < 10:
+            r = self._residuals(self._render(cloud, decoders, frame, pix, R, t), frame, pix)
+            if r is None:
                 break
-            med = depth_err[valid].median().detach()
-            valid = valid & (depth_err < tc.outlier_factor * med.clamp(min=1e-3))
-            sigma = torch.sqrt(res.variance.detach() + tc.variance_floor) if tc.normalize_depth else 1.0
-            per_ray = depth_err / sigma + tc.lambda_t * (res.color - c_obs).abs().sum(-1)
-            loss = per_ray[valid].mean()
+            rd, rc, valid = r
+            loss = (rd.abs() + tc.lambda_t * rc.abs().sum(-1))[valid].mean()
             value = float(loss.detach())
             if value < best[0]:
                 T = np.eye(4)
                 T[:3, :3] = R.detach().cpu().numpy()
                 T[:3, 3] = t.detach().cpu().numpy()
-                best = (value, T, int(valid.sum()))
+                best = (value, T, int(valid.sum()), it)
             if it == iters - 1:
                 break
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-        return TrackingResult(best[1], best[0], iters, best[2])
+        return TrackingResult(best[1], best[0], it + 1, best[2], converged=best[3] > 0)
+
+    def _linearise(self, cloud, decoders, frame, pix, T: np.ndarray):
+        """Residuals (R, 4), IRLS weights (R, 4), Jacobians (R, 4, 6) at pose T, and the L1 loss of Eq. 3."""
+        tc = self.cfg.tracking
+        dev = frame.depth.device
+        R = torch.as_tensor(T[:3, :3], dtype=torch.float32, device=dev)
+        t = torch.as_tensor(T[:3, 3], dtype=torch.float32, device=dev)
+        idx = torch.as_tensor(pix, device=dev)
+        dirs = frame.dirs_cam[idx] @ R.T
+        rc, pc = self.cfg.render, self.cfg.points
+        res = render_rays(cloud, decoders, t.expand(len(pix), 3), dirs, frame.depth[idx], 2 * frame.r_add[pix], rc,
+                          pc.knn, pc.min_neighbors, with_color=True, sample_grad=True)
+        r = self._residuals(res, frame, pix)
+        if r is None:
+            return None
+        rd, rcol, valid = r
+        lam = float(np.sqrt(tc.lambda_t))
+        resid = torch.cat([rd[:, None], lam * rcol], 1)                  # (R, 4)
+        # d resid_k / d x_s for every ray at once: ray k's residual depends on its own samples only.
+        eye = torch.eye(4, device=dev)[:, None, :].expand(4, len(pix), 4)
+        g = torch.autograd.grad(resid, res.samples, grad_outputs=eye, is_grads_batched=True)[0]  # (4, R, S, 3)
+        x = res.samples.detach() - t
+        J_t = g.sum(2)                                                    # (4, R, 3)
+        J_w = torch.linalg.cross(x.expand_as(g), g, dim=-1).sum(2)        # (4, R, 3)
+        J = torch.cat([J_w, J_t], -1).permute(1, 0, 2)                    # (R, 4, 6)
+        resid = resid.detach()
+        a = resid.abs()
+        loss = float((a[:, 0] + lam * a[:, 1:].sum(1))[valid].mean())
+        # IRLS: w = 1 / max(|r|, delta) turns sum w r^2 into the L1 loss of Eq. 3 beyond delta (Huber), with
+        # delta a multiple of each residual's median magnitude, so well-fitting rays count as squares.
+        delta = a[valid].median(0).values.clamp(min=1e-6) * tc.huber_delta
+        w = valid[:, None].float() / torch.maximum(a, delta)
+        return resid, w, J, loss, int(valid.sum())
+
+    def _gauss_newton(self, cloud, decoders, frame, pix, init_T_wc, iters) -> TrackingResult:
+        tc = self.cfg.tracking
+        T = init_T_wc.copy()
+        lin = self._linearise(cloud, decoders, frame, pix, T)
+        if lin is None:
+            return TrackingResult(T, float('nan'), 0, 0, converged=False)
+        mu, moved, it = tc.lm_damping, False, 0
+        for it in range(1, iters + 1):
+            resid, w, J, loss, n_valid = lin
+            Jw = (J * w[..., None]).reshape(-1, 6).double()
+            H = Jw.T @ J.reshape(-1, 6).double()
+            b = Jw.T @ resid.reshape(-1).double()
+            H_damped = H + mu * torch.diag(torch.diagonal(H).clamp(min=1e-9))
+            try:
+                delta = -torch.linalg.solve(H_damped, b).cpu().numpy()
+            except RuntimeError:
+                break
+            T_new = np.eye(4)
+            T_new[:3, :3] = Rotation.from_rotvec(delta[:3]).as_matrix() @ T[:3, :3]
+            T_new[:3, 3] = T[:3, 3] + delta[3:]
+            trial = self._linearise(cloud, decoders, frame, pix, T_new)
+            if trial is not None and trial[3] <= loss:
+                T, lin, moved = T_new, trial, True
+                mu = max(mu / 4, 1e-6)
+            else:
+                mu *= 8
+            if np.linalg.norm(delta[:3]) < tc.stop_rotation and np.linalg.norm(delta[3:]) < tc.stop_translation:
+                break
+        return TrackingResult(T, lin[3], it, lin[4], converged=moved)

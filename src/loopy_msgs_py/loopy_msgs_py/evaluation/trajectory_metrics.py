@@ -33,18 +33,26 @@ def write_tum_trajectory(path: str | Path, stamps, poses) -> None:
     Path(path).write_text('# timestamp tx ty tz qx qy qz qw\n' + '\n'.join(lines) + ('\n' if lines else ''))
 
 
-def umeyama_rigid(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """4x4 rigid transform T minimising sum |dst - T src|^2 (Umeyama 1991 without scale; Horn's solution)."""
+def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = False) -> tuple[np.ndarray, float]:
+    """(4x4 rigid T, scale s) minimising sum |dst - (s R src + t)|^2 (Umeyama 1991); s = 1 without scale
+    (Horn's solution). T holds s R in its rotation block when with_scale."""
     mu_s, mu_d = src.mean(0), dst.mean(0)
     cov = (dst - mu_d).T @ (src - mu_s) / len(src)
-    U, _, Vt = np.linalg.svd(cov)
+    U, D, Vt = np.linalg.svd(cov)
     S = np.eye(3)
     if np.linalg.det(U) * np.linalg.det(Vt) < 0:
         S[2, 2] = -1
+    var_s = ((src - mu_s) ** 2).sum(1).mean()
+    scale = float(np.trace(np.diag(D) @ S) / var_s) if with_scale and var_s > 0 else 1.0
     T = np.eye(4)
-    T[:3, :3] = U @ S @ Vt
+    T[:3, :3] = scale * (U @ S @ Vt)
     T[:3, 3] = mu_d - T[:3, :3] @ mu_s
-    return T
+    return T, scale
+
+
+def umeyama_rigid(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """4x4 rigid transform T minimising sum |dst - T src|^2."""
+    return umeyama(src, dst)[0]
 
 
 @dataclass
@@ -59,9 +67,11 @@ class TrajectoryReport:
     errors: np.ndarray            # per matched pose, after alignment
     est_aligned: np.ndarray       # (M, 3)
     gt_positions: np.ndarray      # (M, 3)
+    sim3_scale: float = 1.0       # the scale a similarity alignment needs (1 = no scale bias)
+    ate_rmse_sim3_m: float = float('nan')
 
     def to_dict(self) -> dict:
-        return {'ate_rmse_m': self.ate_rmse_m, 'ate_mean_m': self.ate_mean_m, 'ate_max_m': self.ate_max_m,
+        return {'ate_rmse_m': self.ate_rmse_m, 'sim3_scale': self.sim3_scale, 'ate_rmse_sim3_m': self.ate_rmse_sim3_m, 'ate_mean_m': self.ate_mean_m, 'ate_max_m': self.ate_max_m,
                 'rpe_trans_rmse_m': self.rpe_trans_rmse_m, 'rpe_rot_rmse_deg': self.rpe_rot_rmse_deg,
                 'poses_matched': self.matched}
 
@@ -76,6 +86,8 @@ def evaluate_trajectory(est_stamps, est_poses, gt_stamps, gt_poses, max_dt: floa
     T = umeyama_rigid(E[:, :3, 3], G[:, :3, 3])
     aligned = E[:, :3, 3] @ T[:3, :3].T + T[:3, 3]
     err = np.linalg.norm(aligned - G[:, :3, 3], axis=1)
+    T_s, scale = umeyama(E[:, :3, 3], G[:, :3, 3], with_scale=True)
+    err_s = np.linalg.norm(E[:, :3, 3] @ T_s[:3, :3].T + T_s[:3, 3] - G[:, :3, 3], axis=1)
     # RPE between poses rpe_delta apart (alignment-free).
     d = rpe_delta
     rel_t, rel_r = [], []
@@ -87,4 +99,4 @@ def evaluate_trajectory(est_stamps, est_poses, gt_stamps, gt_poses, max_dt: floa
         rel_r.append(np.degrees(np.linalg.norm(Rotation.from_matrix(delta[:3, :3]).as_rotvec())))
     rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if len(v) else float('nan')  # noqa: E731
     return TrajectoryReport(rms(err), float(err.mean()), float(err.max()), rms(rel_t), rms(rel_r),
-                            len(pairs), T, err, aligned, G[:, :3, 3])
+                            len(pairs), T, err, aligned, G[:, :3, 3], scale, rms(err_s))

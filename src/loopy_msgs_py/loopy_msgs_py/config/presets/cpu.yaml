@@ -12,7 +12,9 @@
     keyframe_every: 5
     mapping_window: 6
     tracking_init: odometry
-    tracking_iters: 15
+    odometry_method: legacy
+    tracking_solver: gauss_newton
+    tracking_iters: 3
     lockstep_model_lag: 4
     tracking_lr: 0.001
     tracking_lr_trans: 0.001
