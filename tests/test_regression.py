@@ -36,6 +36,17 @@ def check_graph_run(out, m, expected=EXPECTED):
     assert m['submaps'] == rec[topics.KEYFRAMES][1]
     assert m['loops_detected'] >= 1 and m['loops_accepted'] >= 1 and m['pgo_runs'] >= 1
     assert m['ate_rmse_m'] <= expected['ate_rmse_m'] + expected['tolerance_m']
+    assert abs(m['sim3_scale'] - 1) <= expected['sim3_scale_tolerance']
+    check_keyframe_windows(json.loads((out / 'mapper' / 'submaps.json').read_text())['submaps'])
+
+
+def check_keyframe_windows(submaps):
+    """Every submap gets its local keyframes: the mapping window grows past {global keyframe, current frame}
+    (a schedule that counted keyframes by global frame index left most submaps at 2)."""
+    long = [s for s in submaps if len(s['windows']) >= 3]
+    assert long, 'no submap was mapped three times'
+    for s in long:
+        assert s['local_keyframes'] >= 2 and max(s['windows']) >= 3, s
 
 
 def check_end_of_capture(out, m, expected=EXPECTED):

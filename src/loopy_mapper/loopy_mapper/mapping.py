@@ -122,10 +122,14 @@ class RayPool:
     def __len__(self) -> int:
         return len(self.depth_obs)
 
-    def features(self, feats: torch.Tensor, rays: torch.Tensor) -> torch.Tensor:
+    def samples(self, rays: torch.Tensor) -> torch.Tensor:
+        """Flat pool indices of the samples of ``rays``, in (ray, sample) order."""
         s = self.z.shape[1]
-        q = (rays[:, None] * s + torch.arange(s, device=rays.device)[None]).reshape(-1)
-        return (self.weights[q][..., None] * feats[self.local[q]]).sum(1).reshape(len(rays), s, -1)
+        return (rays[:, None] * s + torch.arange(s, device=rays.device)[None]).reshape(-1)
+
+    def features(self, feats: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        """Interpolated ``feats`` at the flat pool samples q, (len(q), C)."""
+        return (self.weights[q][..., None] * feats[self.local[q]]).sum(1)
 
 
 class Mapper:
@@ -178,10 +182,10 @@ class Mapper:
             geometry_stage = it < n_geo
             rays = rays_ok[torch.as_tensor(self.rng.choice(len(rays_ok), min(mc.pixels, len(rays_ok)),
                                                            replace=False))]
-            fg = pool.features(f_geo, rays)
-            fc = None if geometry_stage else pool.features(f_col, rays)
-            res = decode_and_composite(dec, pool.x[rays], pool.z[rays], fg, fc, pool.sample_valid[rays],
-                                       cfg.render)
+            q = pool.samples(rays)
+            fc = None if geometry_stage else (lambda keep: pool.features(f_col, q[keep]))
+            res = decode_and_composite(dec, pool.x[rays], pool.z[rays], pool.features(f_geo, q), fc,
+                                       pool.sample_valid[rays], cfg.render)
             loss = (res.depth - pool.depth_obs[rays]).abs().mean()
             if not geometry_stage:
                 loss = loss + mc.lambda_m * (res.color - pool.rgb_obs[rays]).abs().sum(-1).mean()

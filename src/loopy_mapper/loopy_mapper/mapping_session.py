@@ -68,6 +68,7 @@ class MappingSession:
             info = active.mapper.map(pf, T_local, index, iters=iters,
                                      is_keyframe=self.schedule.keyframe)
         self.mapped += 1
+        active.windows.append(info['window'])
         info.update(submap=active.id, inherited=len(active.inherited), iters=iters)
         return info
 
@@ -139,7 +140,8 @@ class MappingSession:
             name = f'submap_{s.id:03d}.safetensors'
             save_file({k: np.ascontiguousarray(v) for k, v in state.items()}, str(out / name))
             index.append({'id': s.id, 'file': name, 'points': len(s.cloud), 'keyframe_index': s.keyframe_index,
-                          'keyframe_stamp': s.keyframe_stamp, 'frames': len(s.frames)})
+                          'keyframe_stamp': s.keyframe_stamp, 'frames': len(s.frames),
+                          'local_keyframes': len(s.mapper.keyframes), 'windows': s.windows})
         (out / 'submaps.json').write_text(json.dumps({'submaps': index, 'frames': self.frames,
                                                       'mapped': self.mapped}, indent=2) + '\n')
         return out

@@ -60,7 +60,7 @@ def pretrain(out: Path, seeds=(101, 102, 103), views: int = 8, iters: int = 1500
         _, pool = scenes[k]
         ok = torch.nonzero(pool.ray_valid).squeeze(1)
         rays = ok[torch.as_tensor(rng.choice(len(ok), 4000, replace=False))]
-        res = decode_and_composite(dec, pool.x[rays], pool.z[rays], pool.features(feats[k], rays), None,
+        res = decode_and_composite(dec, pool.x[rays], pool.z[rays], pool.features(feats[k], pool.samples(rays)), None,
                                    pool.sample_valid[rays], cfg.render)
         loss = (res.depth - pool.depth_obs[rays]).abs().mean()
         opt.zero_grad(set_to_none=True)

@@ -3,6 +3,7 @@ decoders on interpolated neighbour features, volume-rendering weights, depth, co
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch
@@ -30,25 +31,36 @@ def sample_depths(depth_obs: torch.Tensor, cfg: RenderConfig) -> torch.Tensor:
     return depth_obs[:, None] * t[None, :]
 
 
-def composite(alpha: torch.Tensor, z: torch.Tensor, rgb: torch.Tensor | None):
-    """Volume-rendering weights w_i = alpha_i prod_{j<i} (1 - alpha_j) and the rendered quantities."""
+def composite(alpha: torch.Tensor, z: torch.Tensor):
+    """Volume-rendering weights w_i = alpha_i prod_{j<i} (1 - alpha_j), rendered depth and its variance."""
     trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha[:, :-1] + 1e-10], 1), 1)
     w = alpha * trans
     depth = (w * z).sum(1)
     var = (w * (z - depth[:, None]).pow(2)).sum(1)
-    color = (w[..., None] * rgb).sum(1) if rgb is not None else None
-    return depth, color, var, w
+    return depth, var, w
 
 
 def decode_and_composite(decoders: Decoders, x: torch.Tensor, z: torch.Tensor, f_geo: torch.Tensor,
-                         f_col: torch.Tensor | None, sample_valid: torch.Tensor, cfg: RenderConfig) -> RenderResult:
-    """x (R, S, 3), z (R, S), interpolated features (R, S, C), sample_valid (R, S)."""
+                         color_features: Callable[[torch.Tensor], torch.Tensor] | None, sample_valid: torch.Tensor,
+                         cfg: RenderConfig) -> RenderResult:
+    """x (R, S, 3), z (R, S), interpolated geometry features (R, S, C), sample_valid (R, S).
+
+    ``color_features(i)`` gives the interpolated colour features of the flat sample indices i. The colour
+    decoder (the costly one) runs only on samples whose volume-rendering weight exceeds COLOR_WEIGHT_FLOOR;
+    what is left out changes a rendered colour by at most samples * floor, and cuts the colour decoder's work
+    to the one or two samples per ray at the surface."""
     r, s = z.shape
     xf = x.reshape(-1, 3)
     raw = decoders.occupancy_logit(xf, f_geo.reshape(r * s, -1)).reshape(r, s)
     alpha = torch.sigmoid(cfg.occupancy_scale * raw) * sample_valid
-    rgb = decoders.rgb(xf, f_col.reshape(r * s, -1)).reshape(r, s, 3) if f_col is not None else None
-    depth, color, var, w = composite(alpha, z, rgb)
+    depth, var, w = composite(alpha, z)
+    color = None
+    if color_features is not None:
+        keep = torch.nonzero(w.detach().reshape(-1) > COLOR_WEIGHT_FLOOR).squeeze(1)
+        rgb = xf.new_zeros(r * s, 3)
+        if len(keep):
+            rgb = rgb.index_put((keep,), decoders.rgb(xf[keep], color_features(keep)))
+        color = (w[..., None] * rgb.reshape(r, s, 3)).sum(1)
     return RenderResult(depth, color, var, sample_valid.sum(1) >= cfg.min_valid_samples, w)
 
 
@@ -66,20 +78,13 @@ def render_rays(cloud: NeuralPointCloud, decoders: Decoders, origins: torch.Tens
     nb = cloud.neighbours(xf.detach().cpu().numpy(), np.repeat(r_query, cfg.samples), k)
     f_geo = cloud.interpolate(xf, nb, cloud.f_geo)
     valid = nb.valid(min_neighbors).to(x.device).reshape(z.shape)
-    if not with_color or torch.is_grad_enabled():
-        f_col = cloud.interpolate(xf, nb, cloud.f_col) if with_color else None
-        res = decode_and_composite(decoders, x, z, f_geo, f_col, valid.float(), cfg)
-        res.samples = x if sample_grad else None
-        return res
-    # Inference: the colour decoder (the costly one) only where the volume-rendering weight is not
-    # negligible; what is left out changes a colour by at most samples * weight_floor.
-    res = decode_and_composite(decoders, x, z, f_geo, None, valid.float(), cfg)
-    keep = torch.nonzero(res.weights.reshape(-1) > COLOR_WEIGHT_FLOOR).squeeze(1)
-    rgb = torch.zeros(len(xf), 3, device=x.device)
-    if len(keep):
-        sub = Neighbours(nb.index[keep.cpu()], nb.count[keep.cpu()])
-        rgb[keep] = decoders.rgb(xf[keep], cloud.interpolate(xf[keep], sub, cloud.f_col))
-    res.color = (res.weights[..., None] * rgb.reshape(*z.shape, 3)).sum(1)
+
+    def color_features(keep: torch.Tensor) -> torch.Tensor:
+        kc = keep.cpu()
+        return cloud.interpolate(xf[keep], Neighbours(nb.index[kc], nb.count[kc]), cloud.f_col)
+
+    res = decode_and_composite(decoders, x, z, f_geo, color_features if with_color else None, valid.float(), cfg)
+    res.samples = x if sample_grad else None
     return res
 
 

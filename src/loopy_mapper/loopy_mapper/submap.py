@@ -61,6 +61,7 @@ class Submap:
     inherited: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
     correction: np.ndarray = field(default_factory=lambda: np.eye(4))     # T_map<-submap
     frames: list = field(default_factory=list)                             # (stamp, T_wc) tracked inside
+    windows: list = field(default_factory=list)                            # keyframe-window size per mapping
 
     @property
     def cloud(self) -> NeuralPointCloud:

@@ -136,6 +136,7 @@ def run(a) -> int:
     t0 = time.monotonic()
     rc = 0
     finalized = None
+    capture_s = None
     try:
         group.start('recorder', [find_executable('bag_recorder_node'), '--ros-args',
                                             '-p', f'output:={out / "output.mcap"}',
@@ -187,6 +188,7 @@ def run(a) -> int:
                     group.respawn(c)
                     continue
                 raise RuntimeError(f'{c.name} exited with code {c.proc.returncode}:\n{_tail(c.log)}')
+        capture_s = time.monotonic() - t0
         if player.proc.returncode != 0:
             raise RuntimeError(f'player exited with code {player.proc.returncode}:\n{_tail(player.log)}')
     except KeyboardInterrupt:
@@ -214,6 +216,9 @@ def run(a) -> int:
                 group.stop(c, a.stop_timeout)
     wall = time.monotonic() - t0
     metrics = collect_metrics(out, bag, wall, [exe for _, exe, _, _ in present], [exe for _, exe, _ in missing])
+    if capture_s is not None:     # start to the end of the replay: the frames/s a camera would see
+        metrics['capture_s'] = round(capture_s, 3)
+        metrics['capture_fps'] = round(metrics['frames_tracked'] / capture_s, 3) if capture_s > 0 else 0.0
     if finalized is not None:
         metrics.update(reconstruction_metrics(out, bag, finalized))
     metrics['processes'] = {c.name: c.proc.pid for c in group.children}

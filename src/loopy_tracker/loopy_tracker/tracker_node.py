@@ -185,7 +185,7 @@ class TrackerNode(Node):
         self._publish_path(stamp)
         if self.lockstep:
             self.ack_pub.publish(Header(stamp=stamp))
-        if not f.tracked and f.index > 0:
+        if f.fallback == 'no model yet':
             self.get_logger().warning(f'frame {f.index}: no model yet, pose from the motion prior only')
         if f.index % 30 == 0:
             st = self.session.stats()

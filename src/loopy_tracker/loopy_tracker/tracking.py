@@ -112,7 +112,8 @@ class FrameTracker:
         return TrackingResult(best[1], best[0], it + 1, best[2], converged=best[3] > 0)
 
     def _linearise(self, cloud, decoders, frame, pix, T: np.ndarray):
-        """Residuals (R, 4), IRLS weights (R, 4), Jacobians (R, 4, 6) at pose T, and the L1 loss of Eq. 3."""
+        """Residuals (R, 4), IRLS weights (R, 4), Jacobians (R, 4, 6) at pose T, the L1 loss of Eq. 3, the
+        inlier count, and the per-ray loss with its inlier mask (to compare two poses on the same rays)."""
         tc = self.cfg.tracking
         dev = frame.depth.device
         R = torch.as_tensor(T[:3, :3], dtype=torch.float32, device=dev)
@@ -137,12 +138,13 @@ class FrameTracker:
         J = torch.cat([J_w, J_t], -1).permute(1, 0, 2)                    # (R, 4, 6)
         resid = resid.detach()
         a = resid.abs()
-        loss = float((a[:, 0] + lam * a[:, 1:].sum(1))[valid].mean())
+        per_ray = a[:, 0] + lam * a[:, 1:].sum(1)
+        loss = float(per_ray[valid].mean())
         # IRLS: w = 1 / max(|r|, delta) turns sum w r^2 into the L1 loss of Eq. 3 beyond delta (Huber), with
         # delta a multiple of each residual's median magnitude, so well-fitting rays count as squares.
         delta = a[valid].median(0).values.clamp(min=1e-6) * tc.huber_delta
         w = valid[:, None].float() / torch.maximum(a, delta)
-        return resid, w, J, loss, int(valid.sum())
+        return resid, w, J, loss, int(valid.sum()), per_ray, valid
 
     def _gauss_newton(self, cloud, decoders, frame, pix, init_T_wc, iters) -> TrackingResult:
         tc = self.cfg.tracking
@@ -152,7 +154,7 @@ class FrameTracker:
             return TrackingResult(T, float('nan'), 0, 0, converged=False)
         mu, moved, it = tc.lm_damping, False, 0
         for it in range(1, iters + 1):
-            resid, w, J, loss, n_valid = lin
+            resid, w, J, loss, n_valid, per_ray, valid = lin
             Jw = (J * w[..., None]).reshape(-1, 6).double()
             H = Jw.T @ J.reshape(-1, 6).double()
             b = Jw.T @ resid.reshape(-1).double()
@@ -165,7 +167,10 @@ class FrameTracker:
             T_new[:3, :3] = Rotation.from_rotvec(delta[:3]).as_matrix() @ T[:3, :3]
             T_new[:3, 3] = T[:3, 3] + delta[3:]
             trial = self._linearise(cloud, decoders, frame, pix, T_new)
-            if trial is not None and trial[3] <= loss:
+            # accept a step that lowers the loss on the rays that are inliers at both poses (a pose must not
+            # win by turning hard rays into outliers)
+            both = valid & trial[6] if trial is not None else None
+            if trial is not None and both.sum() >= 10 and trial[5][both].mean() <= per_ray[both].mean():
                 T, lin, moved = T_new, trial, True
                 mu = max(mu / 4, 1e-6)
             else:

@@ -12,6 +12,7 @@
     keyframe_every: 5
     mapping_window: 6
     tracking_init: odometry
+    tracking_mode: odometry
     odometry_method: legacy
     tracking_solver: gauss_newton
     tracking_iters: 3
