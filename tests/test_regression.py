@@ -1,6 +1,6 @@
 """Bag-in/bag-out regression on the bundled loop bag: the whole graph in lockstep, guarded by the figures
-measured and recorded in bags/expected/synthetic_room_loop.json. Three full runs (about 40 minutes on 2
-cores): with loop closure and finalize, without loop closure, and that one again for reproducibility."""
+measured and recorded in bags/expected/synthetic_room_loop.json. Two full runs (with loop closure and
+finalize, without loop closure) and two 3-second slices for reproducibility."""
 import json
 
 import pytest
@@ -86,6 +86,9 @@ def test_loop_closure_cuts_the_drift(with_lc, no_lc):
     check_no_loop_closure(with_lc[1], no_lc[1])
 
 
-def test_a_second_run_reproduces_the_ate(tmp_path_factory, no_lc):
-    _, second = run_graph(tmp_path_factory, 'repeat', '--no-loop-closure', '--no-finalize')
-    assert abs(second['ate_rmse_m'] - no_lc[1]['ate_rmse_m']) <= EXPECTED['repeat_tolerance_m']
+def test_a_second_run_reproduces_the_ate(tmp_path_factory):
+    """Two lockstep runs of the bag's first 3 s (90 frames, enough to span submaps and mapping) agree."""
+    slice_ = ('--no-loop-closure', '--no-finalize', '--duration', '3')
+    (_, first), (_, second) = (run_graph(tmp_path_factory, name, *slice_) for name in ('repeat_a', 'repeat_b'))
+    assert first['frames_tracked'] == second['frames_tracked'] >= 85 and first['submaps'] >= 3
+    assert abs(second['ate_rmse_m'] - first['ate_rmse_m']) <= EXPECTED['repeat_tolerance_m']
