@@ -9,8 +9,8 @@ depth residual is far above the median masked as outliers. Two solvers minimise 
   translation) with per-ray residuals D - D^ / sigma and sqrt(lambda_t) (I - I^), IRLS weights that turn the
   squared residuals into the paper's L1 (Huber), and Jacobians by the chain rule: autograd gives each ray's
   residual gradient with respect to its own sample positions (one batched backward pass), and those move
-  with the pose as dx = dt + dw x (x - t). Neighbours are searched again at every iteration. It converges in
-  a handful of iterations where Adam needs tens to hundreds (docs/deviations.md).
+  with the pose as dx = dt + dw x (x - t). Neighbours are searched again at every iteration. Measured
+  against Adam in docs/deviations.md (27).
 """
 from __future__ import annotations
 
@@ -47,6 +47,17 @@ class TrackingResult:
     converged: bool = True      # False: the solver stopped without improving on the guess (pose = guess)
 
 
+@dataclass
+class Linearisation:
+    """Eq. 3 around one pose, for a Levenberg-Marquardt step."""
+    resid: torch.Tensor         # (R, 4): depth / sigma, sqrt(lambda_t) * colour
+    weights: torch.Tensor       # (R, 4) IRLS weights (0 on outliers)
+    J: torch.Tensor             # (R, 4, 6) d resid / d (rotation, translation) increment
+    loss: float                 # the L1 loss of Eq. 3 over the inliers
+    per_ray: torch.Tensor       # (R,) per-ray L1 loss
+    inliers: torch.Tensor       # (R,) bool
+
+
 class FrameTracker:
     def __init__(self, cfg: SlamConfig):
         self.cfg = cfg
@@ -62,11 +73,11 @@ class FrameTracker:
         solve = self._gauss_newton if tc.solver == 'gauss_newton' else self._adam
         return solve(cloud, decoders, frame, pix, init_T_wc, max(iters, 1))
 
-    def _render(self, cloud, decoders, frame, pix, R, t, with_color=True):
+    def _render(self, cloud, decoders, frame, pix, R, t, sample_grad=False):
         idx = torch.as_tensor(pix, device=frame.depth.device)
         rc, pc = self.cfg.render, self.cfg.points
         return render_rays(cloud, decoders, t.expand(len(pix), 3), frame.dirs_cam[idx] @ R.T, frame.depth[idx],
-                           2 * frame.r_add[pix], rc, pc.knn, pc.min_neighbors, with_color=with_color)
+                           2 * frame.r_add[pix], rc, pc.knn, pc.min_neighbors, sample_grad=sample_grad)
 
     def _residuals(self, res, frame, pix):
         """Per-ray depth residual / sigma, colour residual (R, 3) and the inlier mask (Eq. 3 and its mask)."""
@@ -112,17 +123,12 @@ class FrameTracker:
         return TrackingResult(best[1], best[0], it + 1, best[2], converged=best[3] > 0)
 
     def _linearise(self, cloud, decoders, frame, pix, T: np.ndarray):
-        """Residuals (R, 4), IRLS weights (R, 4), Jacobians (R, 4, 6) at pose T, the L1 loss of Eq. 3, the
-        inlier count, and the per-ray loss with its inlier mask (to compare two poses on the same rays)."""
+        """Eq. 3 linearised at pose T, or None when fewer than 10 rays render."""
         tc = self.cfg.tracking
         dev = frame.depth.device
         R = torch.as_tensor(T[:3, :3], dtype=torch.float32, device=dev)
         t = torch.as_tensor(T[:3, 3], dtype=torch.float32, device=dev)
-        idx = torch.as_tensor(pix, device=dev)
-        dirs = frame.dirs_cam[idx] @ R.T
-        rc, pc = self.cfg.render, self.cfg.points
-        res = render_rays(cloud, decoders, t.expand(len(pix), 3), dirs, frame.depth[idx], 2 * frame.r_add[pix], rc,
-                          pc.knn, pc.min_neighbors, with_color=True, sample_grad=True)
+        res = self._render(cloud, decoders, frame, pix, R, t, sample_grad=True)
         r = self._residuals(res, frame, pix)
         if r is None:
             return None
@@ -144,7 +150,7 @@ class FrameTracker:
         # delta a multiple of each residual's median magnitude, so well-fitting rays count as squares.
         delta = a[valid].median(0).values.clamp(min=1e-6) * tc.huber_delta
         w = valid[:, None].float() / torch.maximum(a, delta)
-        return resid, w, J, loss, int(valid.sum()), per_ray, valid
+        return Linearisation(resid, w, J, loss, per_ray, valid)
 
     def _gauss_newton(self, cloud, decoders, frame, pix, init_T_wc, iters) -> TrackingResult:
         tc = self.cfg.tracking
@@ -154,10 +160,9 @@ class FrameTracker:
             return TrackingResult(T, float('nan'), 0, 0, converged=False)
         mu, moved, it = tc.lm_damping, False, 0
         for it in range(1, iters + 1):
-            resid, w, J, loss, n_valid, per_ray, valid = lin
-            Jw = (J * w[..., None]).reshape(-1, 6).double()
-            H = Jw.T @ J.reshape(-1, 6).double()
-            b = Jw.T @ resid.reshape(-1).double()
+            Jw = (lin.J * lin.weights[..., None]).reshape(-1, 6).double()
+            H = Jw.T @ lin.J.reshape(-1, 6).double()
+            b = Jw.T @ lin.resid.reshape(-1).double()
             H_damped = H + mu * torch.diag(torch.diagonal(H).clamp(min=1e-9))
             try:
                 delta = -torch.linalg.solve(H_damped, b).cpu().numpy()
@@ -169,12 +174,12 @@ class FrameTracker:
             trial = self._linearise(cloud, decoders, frame, pix, T_new)
             # accept a step that lowers the loss on the rays that are inliers at both poses (a pose must not
             # win by turning hard rays into outliers)
-            both = valid & trial[6] if trial is not None else None
-            if trial is not None and both.sum() >= 10 and trial[5][both].mean() <= per_ray[both].mean():
+            both = lin.inliers & trial.inliers if trial is not None else None
+            if trial is not None and both.sum() >= 10 and trial.per_ray[both].mean() <= lin.per_ray[both].mean():
                 T, lin, moved = T_new, trial, True
                 mu = max(mu / 4, 1e-6)
             else:
                 mu *= 8
             if np.linalg.norm(delta[:3]) < tc.stop_rotation and np.linalg.norm(delta[3:]) < tc.stop_translation:
                 break
-        return TrackingResult(T, lin[3], it, lin[4], converged=moved)
+        return TrackingResult(T, lin.loss, it, int(lin.inliers.sum()), converged=moved)
