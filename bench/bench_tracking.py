@@ -1,4 +1,4 @@
-"""Tracking ablation on the product's sessions: loopy-offline with --tracking odometry and neural.
+"""Tracking ablation on the product's sessions: loopy-offline --no-loop-closure with --tracking odometry / neural.
 
 Run: .venv/bin/python bench/bench_tracking.py SOURCE [SOURCE ...] [--max-frames N] [--preset cpu]
      [--set key=value ...]
@@ -33,7 +33,7 @@ def main() -> None:
         for mode in a.modes:
             with tempfile.TemporaryDirectory() as tmp:
                 m = run_offline(src, Path(tmp), a.preset, max_frames=a.max_frames, render_every=0,
-                                overrides=overrides, tracking=mode, log=lambda s: None)
+                                overrides=overrides, tracking=mode, loop_closure=False, log=lambda s: None)
             print(f'{src.rstrip("/").split("/")[-1][:24]:24s} {mode:9s} {100 * m["ate_rmse_m"]:7.2f} '
                   f'{m["sim3_scale"]:7.4f} {1e3 * m["rpe_trans_rmse_m"]:7.2f} {m["rpe_rot_rmse_deg"]:7.3f} '
                   f'{m["frames_fallback"]:6d} {m["track_iters_mean"]:5.1f} {m["track_s_mean"]:7.3f} '

@@ -144,7 +144,8 @@ def test_odometry_prior_recovers_frame_to_frame_motion(bag_frames):
 def test_tracking_and_mapping_sessions_agree_on_submaps_and_mapped_frames(bag_frames):
     """The tracker's decisions drive the mapper: same submap starts, same mapped frames, and a model."""
     frames, _ = bag_frames
-    cfg = load_preset('cpu', {'tracking_iters': 3, 'mapping_iters': 3, 'mapping_first_iters': 5})
+    cfg = load_preset('cpu', {'tracking_mode': 'neural', 'tracking_iters': 3, 'mapping_iters': 3,
+                                'mapping_first_iters': 5})
     tracking = TrackingSession(cfg, submap_translation_m=0.3, submap_rotation_deg=20.0)
     mapping = MappingSession(cfg)
     for k, f in enumerate(frames):

@@ -3,8 +3,9 @@
 The same ``TrackingSession`` and ``MappingSession`` the nodes run, fed in the lockstep order of
 ``loopy-slam run``: frame j is tracked against the model of the last frame mapped before j - lag
 (``lockstep_model_lag``), and every mapped frame's model is handed over as the mapper node publishes it.
-Submaps, the mapping schedule and the motion prior are the product's; loop closure and the end of capture are
-not run here yet. The SLAM never reads ground truth: the first pose is the identity, and evaluation (when the
+Submaps, the mapping schedule, the motion prior and loop closure (``LoopCloserSession``, registrations on
+its worker thread as in the node; ``--deterministic`` waits for them at each submap boundary) are the
+product's; the end of capture is not run here yet. The SLAM never reads ground truth: the first pose is the identity, and evaluation (when the
 source has ground truth) aligns the trajectory afterwards.
 """
 from __future__ import annotations
@@ -24,6 +25,7 @@ from loopy_mapper.config import load_preset
 from loopy_mapper.frame import prepare_frame
 from loopy_mapper.mapping_session import MappingSession
 from loopy_mapper.rendering import render_frame
+from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.presets import preset_params
 
 from .session import TrackingSession
@@ -61,7 +63,7 @@ def trajectory_metrics(source: str, stamps, poses) -> dict:
 
 def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu', max_frames: int = 0,
                 render_every: int = 50, overrides: dict | None = None, tracking: str | None = None,
-                log=print) -> dict:
+                loop_closure: bool = True, deterministic: bool = False, log=print) -> dict:
     params = {**preset_params(preset), **(overrides or {})}
     cfg = load_preset(preset, overrides)
     cfg.device = device
@@ -73,6 +75,19 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
     tracker = TrackingSession(cfg, float(params.get('submap_translation_m', 0.3)),
                               float(params.get('submap_rotation_deg', 20.0)))
     mapper = MappingSession(cfg)
+    closer = None
+    if loop_closure:
+        from loopy_loop_closer.session import LoopClosureConfig, LoopCloserSession
+        from loopy_loop_closer.vocabulary import DEFAULT_VOCABULARY, Vocabulary
+        closer = LoopCloserSession(LoopClosureConfig.from_params(params), Vocabulary.load(str(DEFAULT_VOCABULARY)))
+
+    def correct(corrections) -> None:
+        """The loop closer's corrections to the tracker and the mapper, as the nodes apply them."""
+        if corrections is not None:
+            dense = dense_corrections(corrections, max(closer.submaps))      # what the node publishes
+            tracker.apply_corrections(dense)
+            mapper.submaps.apply_corrections(dense_corrections(dense, len(mapper.submaps.submaps) - 1))
+
     models: dict[int, object] = {}
     kept = {}
     t_map, t0 = 0.0, time.monotonic()
@@ -93,8 +108,13 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
             if mapper.mapped % 10 == 1:
                 log(f'frame {k}: submap {info["submap"]}, {info["points"]} points, window {info["window"]}, '
                     f'map loss {info["loss"]:.4f}, {(time.monotonic() - t0) / (k + 1):.2f} s/frame')
+        if closer is not None:
+            closer.add_frame(tf.submap_id, tf.T_local, f.rgb, f.depth, f.intrinsics)
+            correct(closer.poll(wait=deterministic and tf.new_submap))
         if render_every and k % render_every == 0:
             kept[k] = (f, tf.submap_id, tf.T_local)
+    if closer is not None:
+        correct(closer.finish())
     wall = time.monotonic() - t0
     from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
     stamps = [x.stamp_ns * 1e-9 for x in tracker.frames]
@@ -116,6 +136,8 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
                'points': sum(len(s.cloud) for s in mapper.submaps.submaps), 'submaps': len(mapper.submaps.submaps),
                'mapped': mapper.mapped, 'map_s_mean': t_map / max(mapper.mapped, 1), **tracker.stats(),
                'odometry_failures': tracker.prior.odometry_failures, **trajectory_metrics(source, stamps, poses),
+               **({k: closer.status()[k] for k in ('loops_detected', 'loops_accepted', 'pgo_runs')} if closer else
+                  {'loops_detected': 0, 'loops_accepted': 0, 'pgo_runs': 0}),
                'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 'preset': preset,
                'device': device}
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
@@ -133,6 +155,9 @@ def main(argv=None) -> int:
     ap.add_argument('--threads', type=int, default=0, help='torch threads (0: leave as is)')
     ap.add_argument('--tracking', choices=('neural', 'odometry'), default=None,
                     help='the motion prior refined by the solver, or the prior alone (default: the preset\'s)')
+    ap.add_argument('--no-loop-closure', action='store_true', help='do not run the loop closer')
+    ap.add_argument('--deterministic', action='store_true',
+                    help='wait for the loop closer\'s registrations at each submap boundary, so runs repeat')
     ap.add_argument('--set', nargs='*', default=[], metavar='KEY=VALUE',
                     help='override preset values, e.g. tracking.iters=30 mapping_pixels=3000')
     a = ap.parse_args(argv)
@@ -140,7 +165,8 @@ def main(argv=None) -> int:
         torch.set_num_threads(a.threads)
     overrides = dict(kv.split('=', 1) for kv in a.set)
     m = run_offline(a.source, Path(a.out), a.preset, a.device, a.max_frames, a.render_every, overrides=overrides,
-                    tracking=a.tracking, log=lambda s: print(s, file=sys.stderr))
+                    tracking=a.tracking, loop_closure=not a.no_loop_closure, deterministic=a.deterministic,
+                    log=lambda s: print(s, file=sys.stderr))
     print(json.dumps(m, indent=2))
     return 0
 
