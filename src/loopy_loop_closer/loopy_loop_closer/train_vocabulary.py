@@ -33,7 +33,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='loopy-train-vocabulary', description=__doc__)
     ap.add_argument('--out', default=str(DEFAULT_VOCABULARY))
     ap.add_argument('--k', type=int, default=10, help='branching factor')
-    ap.add_argument('--depth', type=int, default=3, help='tree depth (k^depth words at most)')
+    ap.add_argument('--depth', type=int, default=4, help='tree depth (k^depth words at most)')
     ap.add_argument('--views', type=int, default=24, help='views per generated room')
     ap.add_argument('--seed', type=int, default=0)
     a = ap.parse_args(argv)
