@@ -161,3 +161,10 @@ def test_tracking_and_mapping_sessions_agree_on_submaps_and_mapped_frames(bag_fr
     assert len(mapping.submaps.submaps) == 1 + sum(f.new_submap for f in tracking.frames[1:])
     xyz, rgb = mapping.map_cloud()
     assert len(xyz) == len(rgb) > 1000 and rgb.dtype == np.uint8
+
+
+def test_unknown_tracking_mode_or_solver_is_an_error():
+    with pytest.raises(ValueError, match='tracking_mode'):
+        TrackingSession(load_preset('cpu', {'tracking_mode': 'neuronal'}))
+    with pytest.raises(ValueError, match='tracking solver'):
+        TrackingSession(load_preset('cpu', {'tracking_solver': 'newton'}))

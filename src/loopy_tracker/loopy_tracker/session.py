@@ -23,6 +23,8 @@ from loopy_msgs_py.corrections import correction_of
 from .motion_prior import MotionPrior
 from .tracking import FrameTracker
 
+TRACKING_MODES = ('neural', 'odometry')     # the prior refined by the solver, or the prior alone
+
 
 @dataclass
 class TrackedFrame:
@@ -33,7 +35,7 @@ class TrackedFrame:
     submap_id: int
     new_submap: bool            # this frame is a global keyframe that starts submap ``submap_id``
     mapping: bool               # the mapper maps this frame
-    tracked: bool               # False: no model yet, the pose is the motion prior's guess
+    tracked: bool               # True: the solver ran against a model (see fallback for its outcome)
     loss: float
     valid_rays: int
     iterations: int = 0         # solver iterations run
@@ -52,6 +54,8 @@ class Model:
 class TrackingSession:
     def __init__(self, cfg: SlamConfig, submap_translation_m: float = 0.3, submap_rotation_deg: float = 20.0,
                  start_pose: np.ndarray | None = None):
+        if cfg.tracking.mode not in TRACKING_MODES:
+            raise ValueError(f'tracking_mode must be one of {TRACKING_MODES}, got {cfg.tracking.mode!r}')
         self.cfg = cfg
         self.theta, self.sigma = submap_translation_m, submap_rotation_deg
         self.tracker = FrameTracker(cfg)
