@@ -325,6 +325,9 @@ def main(argv=None) -> int:
                    help='seconds between stopping one node and the next, for their last messages to land')
     r.add_argument('--stop-timeout', type=float, default=900.0, help='seconds a node may take to save on exit')
     a = ap.parse_args(argv)
+    # Ctrl-C / SIGINT stops the graph even when the launcher was started with SIGINT ignored (a background job
+    # of a non-interactive shell inherits SIG_IGN, and Python then keeps it)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     return run(a)
 
 
