@@ -106,8 +106,10 @@ class SlamConfig:
         'tracking_pixels': ('tracking', 'pixels'), 'tracking_pixel_sampling': ('tracking', 'pixel_sampling'),
         'tracking_gradient_pool': ('tracking', 'gradient_pool'), 'lambda_t': ('tracking', 'lambda_t'),
         'dynamic_resolution': ('points', 'dynamic_resolution'),
-        'tracking_init': ('tracking', 'init'), 'tracking_solver': ('tracking', 'solver'), 'tracking_mode': ('tracking', 'mode'),
-        'odometry_method': ('tracking', 'odometry_method'), 'odometry_depth_max': ('tracking', 'odometry_depth_max'), 'tracking_lr': ('tracking', 'lr_rot'), 'tracking_lr_trans': ('tracking', 'lr_trans'),
+        'tracking_init': ('tracking', 'init'), 'tracking_solver': ('tracking', 'solver'),
+        'tracking_mode': ('tracking', 'mode'), 'odometry_method': ('tracking', 'odometry_method'),
+        'odometry_depth_max': ('tracking', 'odometry_depth_max'), 'tracking_lr': ('tracking', 'lr_rot'),
+        'tracking_lr_trans': ('tracking', 'lr_trans'),
     }
 
     def apply(self, params: dict) -> 'SlamConfig':

@@ -131,7 +131,8 @@ class MapperNode(Node):
         self.t_map += time.monotonic() - t0
         if self.session.mapped % 10 == 1:
             self.get_logger().info(f'frame {self.session.frames - 1}: submap {info["submap"]}, {info["points"]} '
-                                   f'points (+{info["points_added"]}), window {info["window"]}, loss {info["loss"]:.4f}, '
+                                   f'points (+{info["points_added"]}), window {info["window"]}, '
+                                   f'loss {info["loss"]:.4f}, '
                                    f'{self.t_map / self.session.mapped:.2f} s/mapping')
 
     def _publish_model(self, stamp_ns: int) -> None:

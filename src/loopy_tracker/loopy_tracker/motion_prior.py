@@ -38,6 +38,11 @@ class MotionPrior:
         self._prev_rgbd = None
         self._K = None
         self.odometry_failures = 0
+        # the solver settings, made once (they are the same for every frame pair)
+        self._legacy_option = o3d.pipelines.odometry.OdometryOption(
+            iteration_number_per_pyramid_level=o3d.utility.IntVector(list(self.iterations)),
+            depth_min=depth_min, depth_max=depth_max)
+        self._criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in self.iterations]
 
     @staticmethod
     def from_config(tc) -> 'MotionPrior':
@@ -56,11 +61,9 @@ class MotionPrior:
     def _odometry(self, cur) -> np.ndarray | None:
         """T_prev_cur, or None when odometry does not converge to a well-supported motion."""
         if self.method == 'legacy':
-            opt = o3d.pipelines.odometry.OdometryOption(iteration_number_per_pyramid_level=o3d.utility.IntVector(
-                list(self.iterations)), depth_min=self.depth_min, depth_max=self.depth_max)
             ok, T, info = o3d.pipelines.odometry.compute_rgbd_odometry(
                 cur, self._prev_rgbd, self._K, np.eye(4), o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(),
-                opt)
+                self._legacy_option)
             # the information matrix's last diagonal entry counts the correspondences: as a fitness, per
             # pixel with depth in range
             depth = np.asarray(cur.depth)
@@ -69,8 +72,7 @@ class MotionPrior:
             return T if ok and fitness >= self.min_fitness and np.all(np.isfinite(T)) else None
         try:
             res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
-                cur, self._prev_rgbd, self._K, o3c.Tensor(np.eye(4)), 1.0, self.depth_max,
-                [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in self.iterations],
+                cur, self._prev_rgbd, self._K, o3c.Tensor(np.eye(4)), 1.0, self.depth_max, self._criteria,
                 o3d.t.pipelines.odometry.Method.Hybrid)
         except RuntimeError:
             return None

@@ -5,8 +5,8 @@ The same ``TrackingSession`` and ``MappingSession`` the nodes run, fed in the lo
 (``lockstep_model_lag``), and every mapped frame's model is handed over as the mapper node publishes it.
 Submaps, the mapping schedule, the motion prior and loop closure (``LoopCloserSession``, registrations on
 its worker thread as in the node; ``--deterministic`` waits for them at each submap boundary) are the
-product's; the end of capture is not run here yet. The SLAM never reads ground truth: the first pose is the identity, and evaluation (when the
-source has ground truth) aligns the trajectory afterwards.
+product's; the end of capture is not run here yet. The SLAM never reads ground truth: the first pose is the
+identity, and evaluation (when the source has ground truth) aligns the trajectory afterwards.
 """
 from __future__ import annotations
 

@@ -71,7 +71,8 @@ class TrajectoryReport:
     ate_rmse_sim3_m: float = float('nan')
 
     def to_dict(self) -> dict:
-        return {'ate_rmse_m': self.ate_rmse_m, 'sim3_scale': self.sim3_scale, 'ate_rmse_sim3_m': self.ate_rmse_sim3_m, 'ate_mean_m': self.ate_mean_m, 'ate_max_m': self.ate_max_m,
+        return {'ate_rmse_m': self.ate_rmse_m, 'sim3_scale': self.sim3_scale, 'ate_rmse_sim3_m': self.ate_rmse_sim3_m,
+                'ate_mean_m': self.ate_mean_m, 'ate_max_m': self.ate_max_m,
                 'rpe_trans_rmse_m': self.rpe_trans_rmse_m, 'rpe_rot_rmse_deg': self.rpe_rot_rmse_deg,
                 'poses_matched': self.matched}
 
