@@ -59,6 +59,7 @@ class TrackingConfig:
     mode: str = 'neural'             # 'neural': the prior refined by the solver; 'odometry': the prior alone
     solver: str = 'adam'             # 'adam' (paper) or 'gauss_newton' (Levenberg-Marquardt, see deviations)
     lm_damping: float = 1e-3         # initial Levenberg-Marquardt damping (times diag(H))
+    lm_step_doublings: int = 0       # an accepted LM step is doubled up to this many times while the loss falls
     huber_delta: float = 3.0         # IRLS: residuals below this times their median count as squares (Huber)
     stop_rotation: float = 2e-4      # rad: stop when an update rotates less than this ...
     stop_translation: float = 2e-4   # m: ... and moves less than this

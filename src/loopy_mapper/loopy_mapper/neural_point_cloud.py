@@ -40,6 +40,7 @@ class NeuralPointCloud:
         self.r_query = np.zeros(0, np.float32)           # per point, from the pixel it was added at
         self._gen = torch.Generator().manual_seed(seed)
         self._tree: cKDTree | None = None
+        self._positions_t: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return len(self.positions)
@@ -49,6 +50,13 @@ class NeuralPointCloud:
         if self._tree is None or self._tree.n != len(self.positions):
             self._tree = cKDTree(self.positions) if len(self.positions) else None
         return self._tree
+
+    @property
+    def positions_t(self) -> torch.Tensor:
+        """The positions on the cloud's device, copied once per change rather than on every interpolation."""
+        if self._positions_t is None or len(self._positions_t) != len(self.positions):
+            self._positions_t = torch.from_numpy(self.positions).to(self.device)
+        return self._positions_t
 
     def add(self, positions: np.ndarray, r_query: np.ndarray, f_geo: torch.Tensor | None = None,
             f_col: torch.Tensor | None = None) -> np.ndarray:
@@ -86,7 +94,7 @@ class NeuralPointCloud:
         """Inverse-squared-distance weighted features at x (Q,3); differentiable in x and in ``features``."""
         idx = nb.index.to(x.device)
         safe = idx.clamp(min=0)
-        pts = torch.from_numpy(self.positions).to(x.device)[safe]          # (Q, K, 3)
+        pts = self.positions_t.to(x.device)[safe]                           # (Q, K, 3)
         w = inverse_square_weights(pts, x, idx >= 0)
         return (w[..., None] * features[safe]).sum(1)
 

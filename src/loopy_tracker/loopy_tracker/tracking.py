@@ -6,7 +6,7 @@ depth residual is far above the median masked as outliers. Two solvers minimise 
 
 - ``adam`` (the paper's): a quaternion and a translation optimised with Adam; the lowest-loss pose is kept.
 - ``gauss_newton``: Levenberg-Marquardt over a 6-dof increment (rotation about the camera centre, then
-  translation) with per-ray residuals D - D^ / sigma and sqrt(lambda_t) (I - I^), IRLS weights that turn the
+  translation) with per-ray residuals D - D^ / sigma and lambda_t (I - I^), IRLS weights that turn the
   squared residuals into the paper's L1 (Huber), and Jacobians by the chain rule: autograd gives each ray's
   residual gradient with respect to its own sample positions (one batched backward pass), and those move
   with the pose as dx = dt + dw x (x - t). Neighbours are searched again at every iteration. Measured
@@ -50,12 +50,13 @@ class TrackingResult:
 @dataclass
 class Linearisation:
     """Eq. 3 around one pose, for a Levenberg-Marquardt step."""
-    resid: torch.Tensor         # (R, 4): depth / sigma, sqrt(lambda_t) * colour
+    resid: torch.Tensor         # (R, 4): depth / sigma, lambda_t * colour
     weights: torch.Tensor       # (R, 4) IRLS weights (0 on outliers)
-    J: torch.Tensor             # (R, 4, 6) d resid / d (rotation, translation) increment
+    J: torch.Tensor | None      # (R, 4, 6) d resid / d (rotation, translation) increment
     loss: float                 # the L1 loss of Eq. 3 over the inliers
     per_ray: torch.Tensor       # (R,) per-ray L1 loss
     inliers: torch.Tensor       # (R,) bool
+    sigma: torch.Tensor | float  # (R,) the depth stds the residuals are divided by
 
 
 class FrameTracker:
@@ -79,8 +80,9 @@ class FrameTracker:
         return render_rays(cloud, decoders, t.expand(len(pix), 3), frame.dirs_cam[idx] @ R.T, frame.depth[idx],
                            2 * frame.r_add[pix], rc, pc.knn, pc.min_neighbors, sample_grad=sample_grad)
 
-    def _residuals(self, res, frame, pix):
-        """Per-ray depth residual / sigma, colour residual (R, 3) and the inlier mask (Eq. 3 and its mask)."""
+    def _residuals(self, res, frame, pix, sigma=None):
+        """Per-ray depth residual / sigma, colour residual (R, 3), the inlier mask (Eq. 3 and its mask) and
+        sigma, the rendered depth std (held constant, deviation 10), or the one given."""
         tc = self.cfg.tracking
         idx = torch.as_tensor(pix, device=frame.depth.device)
         d_obs, c_obs = frame.depth[idx], frame.rgb[idx]
@@ -90,8 +92,9 @@ class FrameTracker:
             return None
         med = depth_err.detach().abs()[valid].median()
         valid = valid & (depth_err.detach().abs() < tc.outlier_factor * med.clamp(min=1e-3))
-        sigma = torch.sqrt(res.variance.detach() + tc.variance_floor) if tc.normalize_depth else 1.0
-        return depth_err / sigma, res.color - c_obs, valid
+        if sigma is None:
+            sigma = torch.sqrt(res.variance.detach() + tc.variance_floor) if tc.normalize_depth else 1.0
+        return depth_err / sigma, res.color - c_obs, valid, sigma
 
     def _adam(self, cloud, decoders, frame, pix, init_T_wc, iters) -> TrackingResult:
         tc = self.cfg.tracking
@@ -107,7 +110,7 @@ class FrameTracker:
             r = self._residuals(self._render(cloud, decoders, frame, pix, R, t), frame, pix)
             if r is None:
                 break
-            rd, rc, valid = r
+            rd, rc, valid, _ = r
             loss = (rd.abs() + tc.lambda_t * rc.abs().sum(-1))[valid].mean()
             value = float(loss.detach())
             if value < best[0]:
@@ -122,37 +125,55 @@ class FrameTracker:
             opt.step()
         return TrackingResult(best[1], best[0], it + 1, best[2], converged=best[3] > 0)
 
-    def _linearise(self, cloud, decoders, frame, pix, T: np.ndarray):
-        """Eq. 3 linearised at pose T, or None when fewer than 10 rays render."""
+    def _linearise(self, cloud, decoders, frame, pix, T: np.ndarray, jacobian: bool = True, sigma=None):
+        """Eq. 3 linearised at pose T (``jacobian`` False: residuals and loss only, J None), or None when
+        fewer than 10 rays render. ``sigma``: normalise depth by these stds (those of the pose a trial step
+        starts from, so that the step is judged on the objective its Jacobian describes)."""
         tc = self.cfg.tracking
         dev = frame.depth.device
         R = torch.as_tensor(T[:3, :3], dtype=torch.float32, device=dev)
         t = torch.as_tensor(T[:3, 3], dtype=torch.float32, device=dev)
-        res = self._render(cloud, decoders, frame, pix, R, t, sample_grad=True)
-        r = self._residuals(res, frame, pix)
+        with torch.set_grad_enabled(jacobian):
+            res = self._render(cloud, decoders, frame, pix, R, t, sample_grad=jacobian)
+            r = self._residuals(res, frame, pix, sigma)
         if r is None:
             return None
-        rd, rcol, valid = r
-        lam = float(np.sqrt(tc.lambda_t))
-        resid = torch.cat([rd[:, None], lam * rcol], 1)                  # (R, 4)
-        # d resid_k / d x_s for every ray at once: ray k's residual depends on its own samples only.
-        eye = torch.eye(4, device=dev)[:, None, :].expand(4, len(pix), 4)
-        g = torch.autograd.grad(resid, res.samples, grad_outputs=eye, is_grads_batched=True)[0]  # (4, R, S, 3)
-        x = res.samples.detach() - t
-        J_t = g.sum(2)                                                    # (4, R, 3)
-        J_w = torch.linalg.cross(x.expand_as(g), g, dim=-1).sum(2)        # (4, R, 3)
-        J = torch.cat([J_w, J_t], -1).permute(1, 0, 2)                    # (R, 4, 6)
+        rd, rcol, valid, sigma = r
+        # colour scaled by lambda_t itself, not its square root: the IRLS weights below make sum w r^2 the
+        # L1 sum of |r|, in which a scale enters linearly
+        resid = torch.cat([rd[:, None], tc.lambda_t * rcol], 1)          # (R, 4)
+        J = None
+        if jacobian:
+            # d resid_k / d x_s for every ray at once: ray k's residual depends on its own samples only.
+            eye = torch.eye(4, device=dev)[:, None, :].expand(4, len(pix), 4)
+            g = torch.autograd.grad(resid, res.samples, grad_outputs=eye, is_grads_batched=True)[0]  # (4,R,S,3)
+            x = res.samples.detach() - t
+            J_t = g.sum(2)                                                    # (4, R, 3)
+            J_w = torch.linalg.cross(x.expand_as(g), g, dim=-1).sum(2)        # (4, R, 3)
+            J = torch.cat([J_w, J_t], -1).permute(1, 0, 2)                    # (R, 4, 6)
         resid = resid.detach()
         a = resid.abs()
-        per_ray = a[:, 0] + lam * a[:, 1:].sum(1)
+        per_ray = a.sum(1)
         loss = float(per_ray[valid].mean())
         # IRLS: w = 1 / max(|r|, delta) turns sum w r^2 into the L1 loss of Eq. 3 beyond delta (Huber), with
         # delta a multiple of each residual's median magnitude, so well-fitting rays count as squares.
         delta = a[valid].median(0).values.clamp(min=1e-6) * tc.huber_delta
         w = valid[:, None].float() / torch.maximum(a, delta)
-        return Linearisation(resid, w, J, loss, per_ray, valid)
+        return Linearisation(resid, w, J, loss, per_ray, valid, sigma)
+
+    @staticmethod
+    def _lower(trial: Linearisation | None, ref: Linearisation) -> bool:
+        """Whether trial's loss is lower on the rays that are inliers at both poses (a pose must not win by
+        turning hard rays into outliers)."""
+        if trial is None:
+            return False
+        both = ref.inliers & trial.inliers
+        return bool(both.sum() >= 10) and bool(trial.per_ray[both].mean() <= ref.per_ray[both].mean())
 
     def _gauss_newton(self, cloud, decoders, frame, pix, init_T_wc, iters) -> TrackingResult:
+        """LM; its steps fall short (the loss along one keeps falling to 2 to 4 times its length), so an
+        accepted step may be doubled (``lm_step_doublings``) while the loss, rendered without Jacobians,
+        keeps falling (deviation 27 measures both)."""
         tc = self.cfg.tracking
         T = init_T_wc.copy()
         lin = self._linearise(cloud, decoders, frame, pix, T)
@@ -168,18 +189,29 @@ class FrameTracker:
                 delta = -torch.linalg.solve(H_damped, b).cpu().numpy()
             except RuntimeError:
                 break
-            T_new = np.eye(4)
-            T_new[:3, :3] = Rotation.from_rotvec(delta[:3]).as_matrix() @ T[:3, :3]
-            T_new[:3, 3] = T[:3, 3] + delta[3:]
-            trial = self._linearise(cloud, decoders, frame, pix, T_new)
-            # accept a step that lowers the loss on the rays that are inliers at both poses (a pose must not
-            # win by turning hard rays into outliers)
-            both = lin.inliers & trial.inliers if trial is not None else None
-            if trial is not None and both.sum() >= 10 and trial.per_ray[both].mean() <= lin.per_ray[both].mean():
-                T, lin, moved = T_new, trial, True
+            best, ref, step = None, lin, np.zeros(6)
+            for k in range(tc.lm_step_doublings + 1):
+                T_try = apply_increment(T, delta * 2 ** k)
+                trial = self._linearise(cloud, decoders, frame, pix, T_try, jacobian=False, sigma=lin.sigma)
+                if not self._lower(trial, ref):
+                    break
+                best, ref, step = T_try, trial, delta * 2 ** k
+            if best is not None:
+                T, moved = best, True
+                lin = self._linearise(cloud, decoders, frame, pix, T)
                 mu = max(mu / 4, 1e-6)
             else:
                 mu *= 8
-            if np.linalg.norm(delta[:3]) < tc.stop_rotation and np.linalg.norm(delta[3:]) < tc.stop_translation:
+            # converged when the step taken (or, after a rejection, the one proposed) is small
+            moved_by = step if best is not None else delta
+            if np.linalg.norm(moved_by[:3]) < tc.stop_rotation and np.linalg.norm(moved_by[3:]) < tc.stop_translation:
                 break
         return TrackingResult(T, lin.loss, it, int(lin.inliers.sum()), converged=moved)
+
+
+def apply_increment(T: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """T moved by a (rotation vector about the camera centre, translation) increment."""
+    T_new = np.eye(4)
+    T_new[:3, :3] = Rotation.from_rotvec(delta[:3]).as_matrix() @ T[:3, :3]
+    T_new[:3, 3] = T[:3, 3] + delta[3:]
+    return T_new
