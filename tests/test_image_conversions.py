@@ -1,3 +1,6 @@
+import struct
+
+import cv2
 import numpy as np
 import pytest
 from sensor_msgs.msg import CompressedImage, Image
@@ -26,6 +29,26 @@ def test_colour_encodings_give_rgb():
     np.testing.assert_array_equal(conv.image_to_rgb(conv.numpy_to_image(rgb[..., ::-1].copy(), 'bgr8')), rgb)
     grey = rgb[..., 0].copy()
     assert (conv.image_to_rgb(conv.numpy_to_image(grey, 'mono8')) == grey[..., None]).all()
+    alpha = rng.integers(0, 255, (4, 6, 1), dtype=np.uint8)
+    np.testing.assert_array_equal(conv.image_to_rgb(conv.numpy_to_image(np.concatenate([rgb, alpha], 2), 'rgba8')),
+                                  rgb)
+    np.testing.assert_array_equal(
+        conv.image_to_rgb(conv.numpy_to_image(np.concatenate([rgb[..., ::-1], alpha], 2), 'bgra8')), rgb)
+
+
+@pytest.mark.parametrize('encoding,to_yuv', [
+    ('yuv422', cv2.COLOR_RGB2YUV_UYVY), ('uyvy', cv2.COLOR_RGB2YUV_UYVY),
+    ('yuv422_yuy2', cv2.COLOR_RGB2YUV_YUYV), ('yuyv', cv2.COLOR_RGB2YUV_YUYV)])
+def test_yuv422_camera_encodings_give_rgb(encoding, to_yuv):
+    """Pixel pairs share their chroma in 4:2:2, so an image of equal horizontal pairs survives the trip; a
+    swapped byte order (UYVY read as YUYV) would not."""
+    rgb = np.repeat(rng.integers(30, 220, (4, 3, 3), dtype=np.uint8), 2, axis=1)
+    msg = conv.numpy_to_image(cv2.cvtColor(rgb, to_yuv), encoding)
+    assert msg.step == 2 * rgb.shape[1]
+    assert np.abs(conv.image_to_rgb(msg).astype(int) - rgb).max() <= 3
+    odd = conv.numpy_to_image(np.zeros((2, 3, 2), np.uint8), encoding)
+    with pytest.raises(ConversionError, match='odd width'):
+        conv.image_to_rgb(odd)
 
 
 def test_padded_rows_and_big_endian():
@@ -48,7 +71,7 @@ def test_depth_conventions_rep118():
 
 
 @pytest.mark.parametrize('mutate,match', [
-    (lambda m: setattr(m, 'encoding', 'yuv422'), 'unsupported image encoding'),
+    (lambda m: setattr(m, 'encoding', 'bayer_rggb8'), 'unsupported image encoding'),
     (lambda m: setattr(m, 'step', 5), 'step'),
     (lambda m: setattr(m, 'data', bytes(10)), 'bytes, expected'),
     (lambda m: setattr(m, 'height', 0), 'empty size'),
@@ -93,6 +116,37 @@ def test_compressed_depth_round_trip_16bit_png():
     np.testing.assert_array_equal(back, mm)
     plain = CompressedImage(format='png', data=bytes(msg.data)[12:])  # without the depth header
     np.testing.assert_array_equal(conv.compressed_to_numpy(plain)[0], mm)
+
+
+def test_compressed_depth_round_trip_32fc1_inverse_depth():
+    """compressed_depth_image_transport's 32FC1 form: quantised inverse depth v = A / d + B in a 16-bit png,
+    A and B in the header, 0 = invalid (NaN after decoding, 0 once in metres)."""
+    d = rng.uniform(0.3, 6.0, (30, 40)).astype(np.float32)
+    d[0, :5] = np.nan
+    d[1, :5] = 0.0
+    msg = conv.numpy_to_compressed(d)
+    assert msg.format == '32FC1; compressedDepth png'
+    back, enc = conv.compressed_to_numpy(msg)
+    assert enc == '32FC1' and np.isnan(back[:2, :5]).all()
+    ok = np.isfinite(d) & (d > 0)
+    a = struct.unpack('<iff', bytes(msg.data)[:12])[1]
+    assert (np.abs(back[ok] - d[ok]) <= d[ok] ** 2 / (2 * a) + 1e-5).all()   # half the step d^2 / A
+    metres = conv.message_to_depth(msg)
+    assert (metres[:2, :5] == 0).all() and np.abs(metres[ok] - d[ok]).max() < 0.01
+    with pytest.raises(ConversionError, match='quantisation header'):
+        conv.compressed_to_numpy(CompressedImage(format='32FC1; compressedDepth png', data=bytes(msg.data)[12:]))
+
+
+def test_raw_and_compressed_messages_decode_alike():
+    yy, xx = np.mgrid[0:24, 0:32]
+    rgb = np.stack([xx * 4, yy * 5, (xx + yy) * 2], -1).astype(np.uint8)
+    np.testing.assert_array_equal(conv.message_to_rgb(conv.numpy_to_compressed(rgb, 'png')),
+                                  conv.message_to_rgb(conv.numpy_to_image(rgb, 'rgb8')))
+    mm = rng.integers(1, 8000, (24, 32)).astype(np.uint16)
+    np.testing.assert_array_equal(conv.message_to_depth(conv.numpy_to_compressed(mm)),
+                                  conv.message_to_depth(conv.numpy_to_image(mm, '16UC1')))
+    with pytest.raises(ConversionError, match='is depth, not colour'):
+        conv.message_to_rgb(conv.numpy_to_compressed(mm.astype(np.float32) / 1000))
 
 
 def test_corrupt_compressed_rejected():

@@ -1,51 +1,76 @@
-"""The tracker node against bad input on real DDS: clear errors in its log, nothing lost, it keeps going."""
+"""The tracker node against bad input and camera-driver formats on real DDS: clear errors in its log,
+nothing lost, it keeps going."""
 import time
 
+import cv2
 import numpy as np
 
 from loopy_msgs_py import topics
 from loopy_msgs_py.bags.bag_io import read_bag_frames
 from loopy_msgs_py.conversions.camera_info import intrinsics_to_camera_info
-from loopy_msgs_py.conversions.image import depth_to_image, numpy_to_image
+from loopy_msgs_py.conversions.image import depth_to_image, numpy_to_compressed, numpy_to_image
 from loopy_msgs_py.conversions.pose import ns_to_stamp, stamp_to_ns
 from loopy_msgs_py.evaluation.trajectory_metrics import read_tum_trajectory
 from loopy_msgs_py.presets import preset_file
 from test_dds_processes import rclpy_node, start, stop  # noqa: F401  (rclpy_node is a fixture)
 
 
+def stamp_of(k: int) -> int:
+    return 1_000_000_000 + k * 33_000_000
+
+
+class TrackerUnderTest:
+    """A tracker_node process and this test's publishers of its colour, depth and camera_info inputs."""
+
+    def __init__(self, node, tmp_path, ros_env, transport='raw'):
+        from geometry_msgs.msg import PoseStamped
+        from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+        msg_type, suffixes = (Image, ('', '')) if transport == 'raw' else (CompressedImage, ('/compressed',
+                                                                                               '/compressedDepth'))
+        q = topics.bag_qos()
+        self.color = node.create_publisher(msg_type, topics.COLOR_IMAGE + suffixes[0], q)
+        self.depth = node.create_publisher(msg_type, topics.DEPTH_IMAGE + suffixes[1], q)
+        self.info = node.create_publisher(CameraInfo, topics.COLOR_INFO, q)
+        self.poses = []
+        node.create_subscription(PoseStamped, topics.POSE, lambda m: self.poses.append(stamp_to_ns(m.header.stamp)), q)
+        self.log_path = tmp_path / 'tracker.log'
+        self.proc = start('tracker_node', '--params-file', str(preset_file('cpu')), '-p', 'input_qos:=reliable',
+                          '-p', 'lockstep:=true', '-p', 'model_timeout:=0.5', '-p', f'output_dir:={tmp_path}',
+                          '-p', f'image_transport:={transport}', env=ros_env, log=self.log_path)
+        writers = (self.color, self.depth, self.info)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and min(w.get_subscription_count() for w in writers) < 1:
+            time.sleep(0.1)
+        assert min(w.get_subscription_count() for w in writers) >= 1, 'tracker_node never subscribed'
+
+    def send(self, color, depth, stamp_ns):
+        color.header.stamp = depth.header.stamp = ns_to_stamp(stamp_ns)
+        self.color.publish(color)
+        self.depth.publish(depth)
+        time.sleep(0.3)
+
+    def wait_for_poses(self, n, timeout=90):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and len(self.poses) < n:
+            time.sleep(0.2)
+        assert self.proc.poll() is None, 'tracker_node died on its input'
+        return stop(self.proc, timeout=60)
+
+
 def test_tracker_logs_bad_frames_and_tracks_the_good_ones(tmp_path, ros_env, small_bag, rclpy_node):  # noqa: F811
-    from geometry_msgs.msg import PoseStamped
-    from sensor_msgs.msg import CameraInfo, Image
-    node = rclpy_node
     frames, intr = read_bag_frames(small_bag)
-    q = topics.bag_qos()
-    pubs = {t: node.create_publisher(Image, t, q) for t in (topics.COLOR_IMAGE, topics.DEPTH_IMAGE)}
-    info_pub = node.create_publisher(CameraInfo, topics.COLOR_INFO, q)
-    poses = []
-    node.create_subscription(PoseStamped, topics.POSE, lambda m: poses.append(stamp_to_ns(m.header.stamp)), q)
-    tracker = start('tracker_node', '--params-file', str(preset_file('cpu')), '-p', 'input_qos:=reliable',
-                    '-p', 'lockstep:=true', '-p', 'model_timeout:=0.5', '-p', f'output_dir:={tmp_path}', env=ros_env,
-                    log=tmp_path / 'tracker.log')
-    writers = [*pubs.values(), info_pub]
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and min(w.get_subscription_count() for w in writers) < 1:
-        time.sleep(0.1)
-    assert min(w.get_subscription_count() for w in writers) >= 1, 'tracker_node never subscribed'
+    tr = TrackerUnderTest(rclpy_node, tmp_path, ros_env)
 
     def send(k, color=None, depth=None, stamp_ns=None):
-        stamp = ns_to_stamp(stamp_ns if stamp_ns is not None else 1_000_000_000 + k * 33_000_000)
-        c = color if color is not None else numpy_to_image(frames[k].rgb, 'rgb8')
-        d = depth if depth is not None else depth_to_image(frames[k].depth, '16UC1')
-        c.header.stamp = d.header.stamp = stamp
-        pubs[topics.COLOR_IMAGE].publish(c)
-        pubs[topics.DEPTH_IMAGE].publish(d)
-        time.sleep(0.3)
+        tr.send(color if color is not None else numpy_to_image(frames[k].rgb, 'rgb8'),
+                depth if depth is not None else depth_to_image(frames[k].depth, '16UC1'),
+                stamp_ns if stamp_ns is not None else stamp_of(k))
 
     send(0)                                                    # before any camera_info: held, not lost
     deadline = time.monotonic() + 30                           # a large first sample may need a resend
-    while time.monotonic() < deadline and 'no camera_info' not in (tmp_path / 'tracker.log').read_text():
+    while time.monotonic() < deadline and 'no camera_info' not in tr.log_path.read_text():
         time.sleep(0.1)
-    info_pub.publish(intrinsics_to_camera_info(intr))
+    tr.info.publish(intrinsics_to_camera_info(intr))
     time.sleep(0.5)
     bad = numpy_to_image(frames[1].rgb, 'rgb8')
     bad.data = bytes(bad.data)[:100]                           # truncated image
@@ -57,13 +82,54 @@ def test_tracker_logs_bad_frames_and_tracks_the_good_ones(tmp_path, ros_env, sma
     send(4)
     send(5, stamp_ns=1_000_000_000)                            # older than the last frame
     send(6)
-    deadline = time.monotonic() + 90
-    want = [1_000_000_000 + k * 33_000_000 for k in (0, 3, 4, 6)]
-    while time.monotonic() < deadline and len(poses) < len(want):
-        time.sleep(0.2)
-    assert tracker.poll() is None, 'tracker_node died on bad input'
-    log = stop(tracker, timeout=60)
-    assert poses == want, log
+    want = [stamp_of(k) for k in (0, 3, 4, 6)]
+    log = tr.wait_for_poses(len(want))
+    assert tr.poses == want, log
     assert log.count('input frame rejected') == 3, log
     assert 'no camera_info' in log and 'not newer than the last frame' in log
     assert len(read_tum_trajectory(tmp_path / 'tracker' / 'trajectory.txt')[0]) == 4
+
+
+def test_tracker_takes_camera_driver_encodings(tmp_path, ros_env, small_bag, rclpy_node):  # noqa: F811
+    """bgra8, yuv422_yuy2 and rgba8 colour are tracked; an unsupported encoding is one error for the topic,
+    not one per frame; depth in another frame than colour is one warning."""
+    frames, intr = read_bag_frames(small_bag)
+    tr = TrackerUnderTest(rclpy_node, tmp_path, ros_env)
+    tr.info.publish(intrinsics_to_camera_info(intr))
+    time.sleep(0.5)
+    alpha = np.full(frames[0].rgb.shape[:2] + (1,), 255, np.uint8)
+    colours = {0: numpy_to_image(np.concatenate([frames[0].rgb[..., ::-1], alpha], 2), 'bgra8'),
+               1: numpy_to_image(cv2.cvtColor(frames[1].rgb, cv2.COLOR_RGB2YUV_YUYV), 'yuv422_yuy2')}
+    for k in (2, 3, 4):
+        colours[k] = numpy_to_image(frames[k].rgb[..., 0].copy(), 'mono8')
+        colours[k].encoding = 'bayer_rggb8'                       # a raw Bayer stream: not supported
+    colours[5] = numpy_to_image(np.concatenate([frames[5].rgb, alpha], 2), 'rgba8')
+    for k in range(6):
+        depth = depth_to_image(frames[k].depth, '16UC1' if k % 2 else '32FC1')
+        colours[k].header.frame_id = 'camera_color_optical_frame'
+        depth.header.frame_id = 'camera_color_optical_frame' if k < 5 else 'camera_depth_optical_frame'
+        tr.send(colours[k], depth, stamp_of(k))
+    want = [stamp_of(k) for k in (0, 1, 5)]
+    log = tr.wait_for_poses(len(want))
+    assert tr.poses == want, log
+    assert log.count('input frame rejected') == 1 and "'bayer_rggb8' is not a colour encoding" in log, log
+    assert 'logged once for this topic' in log
+    assert log.count('differ: Loopy assumes depth registered') == 1, log
+
+
+def test_tracker_takes_compressed_transport(tmp_path, ros_env, small_bag, rclpy_node):  # noqa: F811
+    """image_transport:=compressed: jpeg / png colour on .../compressed, 16UC1 png and 32FC1 inverse-depth
+    compressedDepth on .../compressedDepth."""
+    frames, intr = read_bag_frames(small_bag)
+    tr = TrackerUnderTest(rclpy_node, tmp_path, ros_env, transport='compressed')
+    tr.info.publish(intrinsics_to_camera_info(intr))
+    time.sleep(0.5)
+    for k in range(4):
+        depth = frames[k].depth
+        tr.send(numpy_to_compressed(frames[k].rgb, 'jpeg' if k % 2 else 'png'),
+                numpy_to_compressed(np.rint(depth * 1000).astype(np.uint16) if k < 2 else depth.astype(np.float32)),
+                stamp_of(k))
+    want = [stamp_of(k) for k in range(4)]
+    log = tr.wait_for_poses(len(want))
+    assert tr.poses == want, log
+    assert 'input frame rejected' not in log, log

@@ -23,8 +23,8 @@ from sensor_msgs.msg import CameraInfo, CompressedImage
 from .. import topics
 from ..camera_model import Intrinsics
 from ..conversions.camera_info import camera_info_to_intrinsics, intrinsics_to_camera_info
-from ..conversions.image import (compressed_to_numpy, depth_to_image, depth_to_metres, image_to_depth,
-                                 image_to_rgb, numpy_to_compressed, numpy_to_image)
+from ..conversions.image import (compressed_to_numpy, depth_to_image, message_to_depth, message_to_rgb,
+                                 numpy_to_compressed, numpy_to_image)
 from ..conversions.pose import matrix_to_pose_stamped, pose_stamped_to_matrix, sec_to_stamp, stamp_to_ns
 from ..datasets.frame import Frame, RGBDDataset
 
@@ -150,18 +150,6 @@ def bag_topics(path: str | Path) -> dict[str, tuple[str, int]]:
             out[c.topic] = (t, n + c.msgcount)
         return out
 
-def decode_color(msg) -> np.ndarray:
-    if isinstance(msg, CompressedImage):
-        arr, enc = compressed_to_numpy(msg)
-        return arr if enc == 'rgb8' else np.repeat((arr >> 8).astype(np.uint8)[..., None], 3, axis=2)
-    return image_to_rgb(msg)
-
-def decode_depth(msg) -> np.ndarray:
-    if isinstance(msg, CompressedImage):
-        arr, enc = compressed_to_numpy(msg)
-        return depth_to_metres(arr, enc)
-    return image_to_depth(msg)
-
 def decompressed(msg):
     """A CompressedImage turned into the raw Image a camera driver would have published."""
     if not isinstance(msg, CompressedImage):
@@ -188,7 +176,7 @@ def read_bag_frames(path: str | Path) -> tuple[list[Frame], Intrinsics | None]:
             intr = camera_info_to_intrinsics(msg)
     frames = []
     for i, key in enumerate(sorted(set(colors) & set(depths))):
-        frames.append(Frame(i, key * 1e-9, decode_color(colors[key]), decode_depth(depths[key]), intr,
+        frames.append(Frame(i, key * 1e-9, message_to_rgb(colors[key]), message_to_depth(depths[key]), intr,
                             poses.get(key)))
     return frames, intr
 

@@ -13,14 +13,20 @@ from sensor_msgs.msg import CompressedImage, Image
 
 from . import ConversionError
 
-# encoding -> (numpy dtype, channels)
+# encoding -> (numpy dtype, channels); yuv422 / uyvy and yuv422_yuy2 / yuyv hold 2 bytes per pixel
 ENCODINGS = {
-    'rgb8': (np.uint8, 3), 'bgr8': (np.uint8, 3), 'mono8': (np.uint8, 1),
-    '16UC1': (np.uint16, 1), 'mono16': (np.uint16, 1), '32FC1': (np.float32, 1),
+    'rgb8': (np.uint8, 3), 'bgr8': (np.uint8, 3), 'rgba8': (np.uint8, 4), 'bgra8': (np.uint8, 4),
+    'mono8': (np.uint8, 1), 'yuv422': (np.uint8, 2), 'uyvy': (np.uint8, 2), 'yuv422_yuy2': (np.uint8, 2),
+    'yuyv': (np.uint8, 2), '16UC1': (np.uint16, 1), 'mono16': (np.uint16, 1), '32FC1': (np.float32, 1),
 }
+COLOR_ENCODINGS = ('rgb8', 'bgr8', 'rgba8', 'bgra8', 'mono8', 'yuv422', 'uyvy', 'yuv422_yuy2', 'yuyv')
+_YUV422 = {'yuv422': cv2.COLOR_YUV2RGB_UYVY, 'uyvy': cv2.COLOR_YUV2RGB_UYVY,
+           'yuv422_yuy2': cv2.COLOR_YUV2RGB_YUYV, 'yuyv': cv2.COLOR_YUV2RGB_YUYV}
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
-# compressed_depth_image_transport prepends a ConfigHeader {int32 format; float32 depthParam[2]}.
+# compressed_depth_image_transport prepends a ConfigHeader {int32 format; float32 depthParam[2]}; 32FC1
+# depth travels as quantised inverse depth v = A / d + B (0 = invalid), A and B in depthParam.
 _DEPTH_HEADER = struct.Struct('<iff')
+_INVERSE_DEPTH_A, _INVERSE_DEPTH_MAX_M = 10000.0, 10.0   # what numpy_to_compressed writes (0.6 mm at 2.5 m)
 
 
 def image_to_numpy(msg: Image) -> np.ndarray:
@@ -70,15 +76,19 @@ def numpy_to_image(arr: np.ndarray, encoding: str, stamp=None, frame_id: str = '
 
 
 def image_to_rgb(msg: Image) -> np.ndarray:
-    """Colour image as HxWx3 uint8 RGB, whatever of rgb8 / bgr8 / mono8 it came as."""
+    """Colour image as HxWx3 uint8 RGB, from any of COLOR_ENCODINGS."""
+    if msg.encoding not in COLOR_ENCODINGS:
+        raise ConversionError(f"'{msg.encoding}' is not a colour encoding ({', '.join(COLOR_ENCODINGS)})")
+    if msg.encoding in _YUV422 and msg.width % 2:
+        raise ConversionError(f'{msg.encoding} image has odd width {msg.width}')
     arr = image_to_numpy(msg)
-    if msg.encoding == 'rgb8':
-        return arr
-    if msg.encoding == 'bgr8':
-        return np.ascontiguousarray(arr[..., ::-1])
+    if msg.encoding in ('rgb8', 'rgba8'):
+        return np.ascontiguousarray(arr[..., :3])
+    if msg.encoding in ('bgr8', 'bgra8'):
+        return np.ascontiguousarray(arr[..., 2::-1])
     if msg.encoding == 'mono8':
         return np.repeat(arr[..., None], 3, axis=2)
-    raise ConversionError(f"'{msg.encoding}' is not a colour encoding (rgb8, bgr8, mono8)")
+    return cv2.cvtColor(arr, _YUV422[msg.encoding])
 
 
 def depth_to_metres(raw: np.ndarray, encoding: str) -> np.ndarray:
@@ -111,18 +121,28 @@ def depth_to_image(depth_m: np.ndarray, encoding: str = '16UC1', stamp=None, fra
 
 
 def compressed_to_numpy(msg: CompressedImage) -> tuple[np.ndarray, str]:
-    """Decode a CompressedImage; returns (array, encoding) with colour as rgb8 and 16-bit depth as 16UC1."""
+    """Decode a CompressedImage; returns (array, encoding) with colour as rgb8, 16-bit depth as 16UC1 and
+    compressedDepth 32FC1 (quantised inverse depth) as 32FC1 metres, NaN where invalid."""
     data = bytes(msg.data)
     fmt = msg.format.lower()
+    header = None
     if 'compresseddepth' in fmt and not data.startswith(PNG_MAGIC):
         if len(data) <= _DEPTH_HEADER.size:
             raise ConversionError('compressedDepth message too short for its header')
-        data = data[_DEPTH_HEADER.size:]
+        header, data = _DEPTH_HEADER.unpack(data[:_DEPTH_HEADER.size]), data[_DEPTH_HEADER.size:]
     if not (data.startswith(PNG_MAGIC) or data.startswith(b'\xff\xd8')):
         raise ConversionError(f"compressed image with format '{msg.format}' is neither PNG nor JPEG")
     arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if arr is None:
         raise ConversionError(f"could not decode compressed image (format '{msg.format}')")
+    if arr.dtype == np.uint16 and arr.ndim == 2 and fmt.startswith('32fc1'):
+        if header is None:
+            raise ConversionError('32FC1 compressedDepth without its quantisation header')
+        _, a, b = header
+        depth = np.full(arr.shape, np.nan, np.float32)
+        valid = arr > 0
+        depth[valid] = a / (arr[valid].astype(np.float32) - b)
+        return depth, '32FC1'
     if arr.dtype == np.uint16 and arr.ndim == 2:
         return arr, '16UC1'
     if arr.dtype != np.uint8:
@@ -136,7 +156,8 @@ def compressed_to_numpy(msg: CompressedImage) -> tuple[np.ndarray, str]:
 
 def numpy_to_compressed(arr: np.ndarray, fmt: str = 'jpeg', stamp=None, frame_id: str = '',
                         jpeg_quality: int = 95) -> CompressedImage:
-    """rgb8 HxWx3 -> png/jpeg CompressedImage; uint16 HxW depth (mm) -> '16UC1; compressedDepth png'."""
+    """rgb8 HxWx3 -> png/jpeg CompressedImage; uint16 HxW depth (mm) -> '16UC1; compressedDepth png';
+    float32 HxW depth (m, non-finite or <= 0 invalid) -> '32FC1; compressedDepth png' (inverse depth)."""
     arr = np.asarray(arr)
     msg = CompressedImage()
     if stamp is not None:
@@ -146,6 +167,15 @@ def numpy_to_compressed(arr: np.ndarray, fmt: str = 'jpeg', stamp=None, frame_id
         ok, buf = cv2.imencode('.png', arr, [cv2.IMWRITE_PNG_COMPRESSION, 9])
         msg.format = '16UC1; compressedDepth png'
         payload = _DEPTH_HEADER.pack(0, 0.0, 0.0) + buf.tobytes()
+    elif arr.dtype == np.float32 and arr.ndim == 2:
+        a = _INVERSE_DEPTH_A
+        b = 1.0 - a / _INVERSE_DEPTH_MAX_M
+        valid = np.isfinite(arr) & (arr > 0) & (arr <= _INVERSE_DEPTH_MAX_M)
+        inv = np.zeros(arr.shape, np.uint16)
+        inv[valid] = np.clip(np.rint(a / arr[valid] + b), 1, 65535).astype(np.uint16)
+        ok, buf = cv2.imencode('.png', inv, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        msg.format = '32FC1; compressedDepth png'
+        payload = _DEPTH_HEADER.pack(0, a, b) + buf.tobytes()
     elif arr.dtype == np.uint8 and arr.ndim == 3 and arr.shape[2] == 3:
         if fmt not in ('png', 'jpeg'):
             raise ConversionError(f"unsupported compression '{fmt}' (png, jpeg)")
@@ -159,3 +189,21 @@ def numpy_to_compressed(arr: np.ndarray, fmt: str = 'jpeg', stamp=None, frame_id
         raise ConversionError('OpenCV failed to encode the image')
     msg.data = payload
     return msg
+
+
+def message_to_rgb(msg: Image | CompressedImage) -> np.ndarray:
+    """HxWx3 uint8 RGB from a raw or compressed colour message (16-bit PNG colour keeps its high byte)."""
+    if isinstance(msg, CompressedImage):
+        arr, enc = compressed_to_numpy(msg)
+        if enc == '32FC1':
+            raise ConversionError(f"compressed image with format '{msg.format}' is depth, not colour")
+        return arr if enc == 'rgb8' else np.repeat((arr >> 8).astype(np.uint8)[..., None], 3, axis=2)
+    return image_to_rgb(msg)
+
+
+def message_to_depth(msg: Image | CompressedImage) -> np.ndarray:
+    """Float32 metres, 0 where invalid, from a raw or compressed depth message."""
+    if isinstance(msg, CompressedImage):
+        arr, enc = compressed_to_numpy(msg)
+        return depth_to_metres(arr, enc)
+    return image_to_depth(msg)
