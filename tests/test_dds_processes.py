@@ -10,7 +10,7 @@ import pytest
 
 from conftest import VENV_BIN
 from loopy_msgs_py import topics
-from loopy_msgs_py.bags.bag_io import bag_topics, iter_bag, read_bag_frames, write_dataset_bag
+from loopy_msgs_py.bags.bag_io import bag_topics, iter_bag, latched_topics, read_bag_frames, write_dataset_bag
 from loopy_msgs_py.conversions.image import image_to_depth, image_to_rgb
 from loopy_msgs_py.datasets import open_dataset
 
@@ -76,6 +76,43 @@ def test_player_to_recorder_decodes_compressed(tmp_path, ros_env, small_sequence
     depths = [m for m in msgs if m.encoding == '16UC1']
     np.testing.assert_array_equal(image_to_rgb(colors[5]), frames[5].rgb)
     np.testing.assert_allclose(image_to_depth(depths[5]), frames[5].depth, atol=1e-6)
+
+
+def test_latched_topic_is_recorded_and_replayed_latched(tmp_path, ros_env, rclpy_node):
+    """A latched topic published before the recorder starts is still recorded, its transient-local QoS is
+    stored as offered_qos_profiles, and the player offers it latched again (a stream stays volatile)."""
+    from rclpy.qos import DurabilityPolicy
+    from std_msgs.msg import String
+    latched = rclpy_node.create_publisher(String, '/test/config', topics.latched_qos())
+    stream = rclpy_node.create_publisher(String, '/test/chatter', topics.bag_qos())
+    latched.publish(String(data='set once, before anyone records'))
+    rec = start('bag_recorder_node', '-p', f'output:={tmp_path / "rec.mcap"}',
+                '-p', 'topics:=["/test/config", "/test/chatter"]', env=ros_env)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and min(p.get_subscription_count() for p in (latched, stream)) < 1:
+        time.sleep(0.1)
+    for k in range(3):
+        stream.publish(String(data=f'tick {k}'))
+    time.sleep(1.0)
+    rec_out = stop(rec)
+    t = bag_topics(tmp_path / 'rec.mcap')
+    assert t['/test/config'][1] == 1 and t['/test/chatter'][1] == 3, (t, rec_out)
+    assert set(latched_topics(tmp_path / 'rec.mcap')) == {'/test/config'}
+    rclpy_node.destroy_publisher(latched)
+    rclpy_node.destroy_publisher(stream)
+    player = start('bag_player_node', '-p', f'bag:={tmp_path / "rec.mcap"}', '-p', 'rate:=0.0',
+                   '-p', 'wait_for:=["/test/chatter=1"]', env=ros_env)    # holds until a reader joins
+    offered = {}
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and len(offered) < 2:
+        offered = {topic: [i.qos_profile.durability for i in rclpy_node.get_publishers_info_by_topic(topic)]
+                   for topic in ('/test/config', '/test/chatter')}
+        offered = {k: v for k, v in offered.items() if v}
+        time.sleep(0.1)
+    player.kill()
+    player.communicate(timeout=30)
+    assert offered == {'/test/config': [DurabilityPolicy.TRANSIENT_LOCAL],
+                       '/test/chatter': [DurabilityPolicy.VOLATILE]}, offered
 
 
 def test_offset_duration_and_rate(tmp_path, ros_env, small_bag):

@@ -14,7 +14,9 @@ from pathlib import Path
 from typing import Iterator
 
 import numpy as np
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.typesys import Stores, get_typestore
@@ -67,9 +69,12 @@ class BagWriter:
         self._connections: dict[str, object] = {}
         self.count = 0
 
-    def add_topic(self, topic: str, msgtype: str) -> None:
+    def add_topic(self, topic: str, msgtype: str, offered_qos: tuple[Qos, ...] = ()) -> None:
+        """``offered_qos``: the publishers' profiles, stored as rosbag2's offered_qos_profiles so that a
+        player can offer them again (latched topics replay latched)."""
         if topic not in self._connections:
-            self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=TYPESTORE)
+            self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=TYPESTORE,
+                                                                   offered_qos_profiles=offered_qos)
 
     def write(self, topic: str, msg, stamp_ns: int) -> None:
         self.add_topic(topic, msgtype_name(msg))
@@ -140,6 +145,26 @@ def iter_bag(path: str | Path, topics_filter: set[str] | None = None) -> Iterato
             return
         for conn, ts, data in reader.messages(connections=conns):
             yield BagMessage(conn.topic, conn.msgtype, ts, bytes(data))
+
+def offered_qos(profile: QoSProfile) -> Qos:
+    """An rclpy QoS profile as rosbag2 records it."""
+    zero = QosTime(0, 0)
+    return Qos(QosHistory(int(profile.history)), int(profile.depth), QosReliability(int(profile.reliability)),
+               QosDurability(int(profile.durability)), zero, zero, QosLiveliness.SYSTEM_DEFAULT, zero, False)
+
+
+def latched_topics(path: str | Path) -> dict[str, QoSProfile]:
+    """Topics every recorded publisher of which offered transient local, and the profile to replay them
+    with (reliable, keep last, the largest recorded depth)."""
+    out: dict[str, list] = {}
+    with Reader(path) as reader:
+        for c in reader.connections:
+            out.setdefault(c.topic, []).extend(getattr(c.ext, 'offered_qos_profiles', ()) or [None])
+    latched = QosDurability.TRANSIENT_LOCAL
+    return {t: QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(max(q.depth for q in qs), 1),
+                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            for t, qs in out.items() if all(q is not None and q.durability == latched for q in qs)}
+
 
 def bag_topics(path: str | Path) -> dict[str, tuple[str, int]]:
     """topic -> (msgtype, message count)."""

@@ -1,6 +1,7 @@
 """bag_player_node: replays a bag onto DDS (rate, /clock, offset, duration, lockstep).
 
-Messages go out as the stored CDR bytes; image_transport-style compressed image topics are decoded and
+Messages go out as the stored CDR bytes, topics recorded as latched (transient local offered QoS) are
+offered latched again; image_transport-style compressed image topics are decoded and
 published raw on their base topic (``.../image_raw``), as a camera driver would. In lockstep mode a
 frame (all messages sharing one bag time) is published only after ``ack_topic`` has acknowledged the
 previous frame's stamp, so regression runs are deterministic whatever the CPU speed.
@@ -21,7 +22,7 @@ from std_msgs.msg import Header
 from .. import topics
 from ..conversions.pose import ns_to_stamp, stamp_to_ns
 from ..node_runtime import run_node
-from .bag_io import COMPRESSED_SUFFIX, decompressed, get_message, iter_bag
+from .bag_io import COMPRESSED_SUFFIX, decompressed, get_message, iter_bag, latched_topics
 
 
 class BagPlayer(Node):
@@ -54,8 +55,10 @@ class BagPlayer(Node):
         qos = topics.qos_by_name(p('qos'))
         self.frames = self._load(bag, wanted, float(p('start_offset')), float(p('duration')))
         self.publishers_ = {}
+        latched = latched_topics(bag)          # recorded as transient local: offered so again
         for out_topic, msgtype in {(o, t) for f in self.frames for o, t, _ in f[1]}:
-            self.publishers_[out_topic] = self.create_publisher(get_message(msgtype), out_topic, qos)
+            self.publishers_[out_topic] = self.create_publisher(get_message(msgtype), out_topic,
+                                                                latched.get(out_topic, qos))
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK, 10) if p('publish_clock') else None
         self.acked: set[int] = set()
         if self.lockstep:

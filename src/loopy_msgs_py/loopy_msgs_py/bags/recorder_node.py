@@ -2,7 +2,10 @@
 
 Topics are discovered as they appear; each subscription copies its publishers' QoS (best effort if any
 publisher is best effort, transient local if all are) so latched topics are caught and best-effort
-streams still match. Messages are stored as received CDR bytes, stamped with receive time.
+streams still match, and the publishers' profiles are stored as rosbag2's offered_qos_profiles, so the
+player replays latched topics latched. Messages are stored as received CDR bytes, stamped with receive
+time. A topic whose type this process cannot import (e.g. tf2_msgs where only the ROS wheels are installed)
+is skipped with one warning.
 """
 from __future__ import annotations
 
@@ -10,7 +13,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..node_runtime import run_node
-from .bag_io import TYPESTORE, BagWriter, get_message
+from .bag_io import TYPESTORE, BagWriter, get_message, offered_qos
 
 ALWAYS_EXCLUDED = {'/rosout', '/parameter_events'}
 
@@ -37,15 +40,22 @@ class BagRecorder(Node):
         self._discover()
         self.get_logger().info(f"recording {sorted(self.wanted) or 'all topics'} to {p('output')}")
 
-    def _qos_for(self, topic: str) -> QoSProfile | None:
+    def _qos_for(self, topic: str) -> tuple[QoSProfile, tuple] | None:
+        """The subscription's QoS and the publishers' offered profiles, or None while it has none."""
         infos = self.get_publishers_info_by_topic(topic)
         if not infos:
             return None
         best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos)
         latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
-        return QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
-                          reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+        return (QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
+                           reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE),
+                tuple(offered_qos(i.qos_profile) for i in infos))
+
+    def _skip(self, topic: str, why: str) -> None:
+        if topic not in self._warned:
+            self.get_logger().warning(f'{topic}: {why}, skipped')
+            self._warned.add(topic)
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
@@ -53,17 +63,20 @@ class BagRecorder(Node):
                 continue
             msgtype = types[0]
             if msgtype not in TYPESTORE.fielddefs:
-                if topic not in self._warned:
-                    self.get_logger().warning(f'{topic}: type {msgtype} unknown to the bag typestore, skipped')
-                    self._warned.add(topic)
+                self._skip(topic, f'type {msgtype} unknown to the bag typestore')
+                continue
+            try:
+                cls = get_message(msgtype)
+            except (ImportError, AttributeError, ValueError) as exc:
+                self._skip(topic, f'type {msgtype} cannot be imported here ({exc})')
                 continue
             qos = self._qos_for(topic)
             if qos is None:
                 continue
-            self.writer.add_topic(topic, msgtype)
+            self.writer.add_topic(topic, msgtype, qos[1])
             self.counts[topic] = 0
             self.subs[topic] = self.create_subscription(
-                get_message(msgtype), topic, lambda data, t=topic, m=msgtype: self._on_msg(t, m, data), qos, raw=True)
+                cls, topic, lambda data, t=topic, m=msgtype: self._on_msg(t, m, data), qos[0], raw=True)
 
     def _on_msg(self, topic: str, msgtype: str, data: bytes) -> None:
         self.writer.write_raw(topic, msgtype, data, self.get_clock().now().nanoseconds)
