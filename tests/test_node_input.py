@@ -133,3 +133,27 @@ def test_tracker_takes_compressed_transport(tmp_path, ros_env, small_bag, rclpy_
     log = tr.wait_for_poses(len(want))
     assert tr.poses == want, log
     assert 'input frame rejected' not in log, log
+
+
+def test_nodes_refuse_unknown_or_mistyped_parameters(tmp_path, ros_env):
+    """A typo in a parameter name, or a value of the wrong type, stops the node at start with a message
+    naming it, instead of being ignored (or truncated) in silence."""
+    cases = [('tracker_node', 'tracking_itres:=3',
+              "unknown parameter 'tracking_itres' (did you mean 'tracking_iters'?)"),
+             ('tracker_node', 'model_timeout:=soon', "parameter model_timeout: 'soon' is not of type float"),
+             ('mapper_node', 'max_pending_frames:=2.5', 'parameter max_pending_frames: 2.5 is not of type int'),
+             ('loop_closer_node', 'registration_workers:=many',
+              "parameter registration_workers: 'many' is not of type int")]
+    procs = [(start(exe, '--params-file', str(preset_file('cpu')), '-p', arg, '-p', f'output_dir:={tmp_path / exe}',
+                    env=ros_env), want) for exe, arg, want in cases]
+    for proc, want in procs:
+        out = proc.communicate(timeout=120)[0]
+        assert proc.returncode == 1 and want in out, out
+    log = tmp_path / 'ok.log'                                # an integral float is an int: it starts
+    ok = start('tracker_node', '--params-file', str(preset_file('cpu')), '-p', 'threads:=1.0',
+               '-p', f'output_dir:={tmp_path / "ok"}', env=ros_env, log=log)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and ok.poll() is None and 'iterations x' not in log.read_text():
+        time.sleep(0.2)
+    assert ok.poll() is None, log.read_text()
+    stop(ok)

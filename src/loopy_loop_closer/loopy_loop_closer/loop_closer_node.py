@@ -26,7 +26,7 @@ from loopy_msgs_py import topics
 from loopy_msgs_py.conversions.pose import (corrections_to_pose_array, stamp_to_ns,
                                            tracked_frame_to_submap_pose)
 from loopy_msgs_py.corrections import dense_corrections
-from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node
+from loopy_msgs_py.node_runtime import declare, parameters_dict, reject_unknown_parameters, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
 
 from .session import LoopClosureConfig, LoopCloserSession
@@ -52,6 +52,7 @@ class LoopCloserNode(Node):
         self.status_pub = self.create_publisher(DiagnosticArray, topics.LOOP_STATUS, latched)
         self.create_subscription(PoseStamped, topics.TRACKED_FRAMES, self._on_pose, topics.stream_qos())
         self.input = RGBDInput(self, self._on_frame)
+        reject_unknown_parameters(self, LoopClosureConfig.keys())
         self.create_timer(0.2, self._poll)
         restored = len(self.session.submaps)
         self.get_logger().info(f'loop closure: {vocabulary.words}-word vocabulary, top {cfg.top_k}, gap {cfg.min_gap}, '

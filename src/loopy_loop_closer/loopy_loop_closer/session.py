@@ -18,6 +18,7 @@ import numpy as np
 import open3d as o3d
 
 from loopy_msgs_py.camera_model import Intrinsics
+from loopy_msgs_py.presets import coerce
 
 from .place_recognition import PlaceRecognizer
 from .pose_graph import PGOResult, SubmapPoseGraph
@@ -51,16 +52,19 @@ class LoopClosureConfig:
                             'fpfh_voxel_m': 'voxel'}
 
     @staticmethod
+    def keys() -> set[str]:
+        return set(LoopClosureConfig.ALIASES) | set(LoopClosureConfig.REGISTRATION_ALIASES)
+
+    @staticmethod
     def from_params(params: dict) -> 'LoopClosureConfig':
         cfg = LoopClosureConfig()
         for key, value in params.items():
             if key in LoopClosureConfig.ALIASES:
                 name = LoopClosureConfig.ALIASES[key]
-                current = getattr(cfg, name)
-                setattr(cfg, name, (str(value).lower() == 'true') if isinstance(current, bool) else type(current)(value))
+                setattr(cfg, name, coerce(key, value, getattr(cfg, name)))
             elif key in LoopClosureConfig.REGISTRATION_ALIASES:
                 name = LoopClosureConfig.REGISTRATION_ALIASES[key]
-                setattr(cfg.registration, name, type(getattr(cfg.registration, name))(value))
+                setattr(cfg.registration, name, coerce(key, value, getattr(cfg.registration, name)))
         if cfg.top_k < 1 or cfg.min_gap < 1 or not 0 <= cfg.l_min <= 1:
             raise ValueError(f'bad loop closure parameters: top_k {cfg.top_k}, min_gap {cfg.min_gap}, l_min {cfg.l_min}')
         return cfg

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
-from loopy_msgs_py.presets import preset_params
+from loopy_msgs_py.presets import coerce, preset_params
 
 
 @dataclass
@@ -115,21 +115,27 @@ class SlamConfig:
 
     def apply(self, params: dict) -> 'SlamConfig':
         """Set fields from flat keys (preset names, or 'section.field'); unknown keys are ignored here
-        because the same preset file also configures the other nodes."""
+        because the same preset file also configures the other nodes (the nodes reject what nobody reads)."""
         for key, value in params.items():
             if key in ('preset', 'device', 'seed'):
-                setattr(self, key, type(getattr(self, key))(value))
+                setattr(self, key, coerce(key, value, getattr(self, key)))
                 continue
             target = self.ALIASES.get(key) or (tuple(key.split('.', 1)) if '.' in key else None)
             if target is None:
                 continue
-            section = getattr(self, target[0])
-            if target[1] not in {f.name for f in fields(section)}:
+            section = getattr(self, target[0], None)
+            if section is None or target[1] not in {f.name for f in fields(section)}:
                 raise ValueError(f'unknown parameter {key}')
-            current = getattr(section, target[1])
-            setattr(section, target[1], type(current)(value) if not isinstance(current, bool) else
-                    (value if isinstance(value, bool) else str(value).lower() == 'true'))
+            setattr(section, target[1], coerce(key, value, getattr(section, target[1])))
         return self
+
+    @classmethod
+    def keys(cls) -> set[str]:
+        """Every key ``apply`` reads."""
+        cfg = cls()
+        return {'preset', 'device', 'seed', *cls.ALIASES} | {
+            f'{f.name}.{g.name}' for f in fields(cfg) if f.name not in ('preset', 'device', 'seed')
+            for g in fields(getattr(cfg, f.name))}
 
 
 def load_preset(name: str, overrides: dict | None = None) -> SlamConfig:

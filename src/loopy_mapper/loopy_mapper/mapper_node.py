@@ -34,10 +34,10 @@ from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
 from loopy_msgs_py.conversions.pose import (ns_to_stamp, pose_array_to_corrections, stamp_to_ns,
                                            tracked_frame_to_submap_pose)
 from loopy_msgs_py.corrections import dense_corrections
-from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node
+from loopy_msgs_py.node_runtime import declare, parameters_dict, reject_unknown_parameters, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
 
-from .config import load_preset
+from .config import SlamConfig, load_preset
 from .mapping_session import MappingSession
 
 
@@ -71,6 +71,7 @@ class MapperNode(Node):
         self.create_subscription(PoseStamped, topics.TRACKED_FRAMES, self._on_pose, topics.stream_qos())
         self.create_subscription(PoseArray, topics.CORRECTIONS, self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame, hold=self.max_pending)
+        reject_unknown_parameters(self, SlamConfig.keys())
         self.create_service(Trigger, '~/finalize', self._srv_finalize)
         self.create_service(Trigger, '~/save_map', self._srv_save)
         self.create_service(Trigger, '~/reset', self._srv_reset)

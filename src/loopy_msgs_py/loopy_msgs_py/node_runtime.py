@@ -1,9 +1,10 @@
 """Start-up and shutdown shared by every Loopy node process."""
 from __future__ import annotations
 
+import difflib
 import signal
 import sys
-from typing import Callable
+from typing import Callable, Iterable
 
 from .process_env import apply_ros_environment
 
@@ -67,9 +68,37 @@ def parameters_dict(node) -> dict:
     return {name: p.value for name, p in node.get_parameters_by_prefix('').items()}
 
 
+# rclpy's own parameters on every node
+ROS_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
+
+
+def _declared(node) -> set[str]:
+    if not hasattr(node, '_loopy_declared'):
+        node._loopy_declared = set()
+    return node._loopy_declared
+
+
 def declare(node, name: str, default):
-    """The parameter's value, declaring it with ``default`` unless a params file / ``-p`` already did
-    (nodes that take whole preset files declare their overrides automatically)."""
+    """The parameter's value as the type of ``default``, declaring it unless a params file / ``-p`` already
+    did (nodes that take whole preset files declare their overrides automatically); a value of the wrong
+    type is a ValueError naming the parameter."""
+    from .presets import coerce
+    _declared(node).add(name)
     if not node.has_parameter(name):
         node.declare_parameter(name, default)
-    return node.get_parameter(name).value
+    return coerce(name, node.get_parameter(name).value, default)
+
+
+def reject_unknown_parameters(node, config_keys: Iterable[str] = ()) -> None:
+    """Refuse to start on a parameter that nothing reads, most likely a typo that would otherwise be
+    ignored without a word. Known: what the node declared, its configuration's keys, every shipped preset's
+    keys (one preset file configures the whole graph) and rclpy's own."""
+    from .presets import preset_keys
+    known = _declared(node) | set(config_keys) | preset_keys() | ROS_PARAMETERS
+    unknown = sorted(set(parameters_dict(node)) - known)
+    if unknown:
+        def hint(name: str) -> str:
+            close = difflib.get_close_matches(name, known, 1)
+            return f"'{name}'" + (f" (did you mean '{close[0]}'?)" if close else '')
+        raise ValueError(f'{node.get_name()}: unknown parameter {", ".join(hint(n) for n in unknown)}; '
+                         'docs/interfaces.md lists every node\'s parameters')

@@ -24,14 +24,14 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray, Header
 
-from loopy_mapper.config import load_preset
+from loopy_mapper.config import SlamConfig, load_preset
 from loopy_msgs_py import topics
 from loopy_msgs_py.conversions import ConversionError
 from loopy_msgs_py.conversions.model import msg_to_cloud_state, multiarray_to_tensors
 from loopy_msgs_py.conversions.pose import (matrices_to_path, matrix_to_odometry, matrix_to_pose_stamped, ns_to_stamp,
                                            pose_array_to_corrections)
 from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
-from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node
+from loopy_msgs_py.node_runtime import declare, parameters_dict, reject_unknown_parameters, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
 
 from .session import TrackingSession
@@ -54,8 +54,8 @@ class TrackerNode(Node):
         params = parameters_dict(self)
         cfg = load_preset(str(params.get('preset', 'cpu')), params)
         cfg.device = self.device
-        self.session = TrackingSession(cfg, float(params.get('submap_translation_m', 0.3)),
-                                       float(params.get('submap_rotation_deg', 20.0)))
+        self.session = TrackingSession(cfg, float(d('submap_translation_m', 0.3)),
+                                       float(d('submap_rotation_deg', 20.0)))
         self.queue: deque = deque()
         self.dropped = 0
         self.pending_cloud: dict[int, tuple[str, dict]] = {}
@@ -72,6 +72,7 @@ class TrackerNode(Node):
         self.create_subscription(Float32MultiArray, topics.ACTIVE_SUBMAP_DECODERS, self._on_decoders, latched)
         self.create_subscription(PoseArray, topics.CORRECTIONS, self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame)
+        reject_unknown_parameters(self, SlamConfig.keys())
         self.t_track = 0.0
         self.get_logger().info(f'tracking on {self.device}, preset {cfg.preset}, init {cfg.tracking.init}, '
                                f'{cfg.tracking.iters} iterations x {cfg.tracking.pixels} pixels, '
