@@ -70,8 +70,12 @@ class TrackingSession:
         self.schedule = MappingSchedule(cfg.mapping.every, cfg.mapping.keyframe_every)
 
     def make_model(self, cloud_state: dict, decoder_arrays: dict, submap_id: int, stamp_ns: int) -> Model:
-        """A received model, ready to track against (assign it to ``model``)."""
-        dec = Decoders(self.cfg.points.feature_dim).load_arrays(decoder_arrays).to(self.cfg.device)
+        """A received model, ready to track against (assign it to ``model``); ValueError when its parts do
+        not fit this configuration's decoders."""
+        dim = self.cfg.points.feature_dim
+        if cloud_state['f_geo'].shape[1] != dim:
+            raise ValueError(f"model features are {cloud_state['f_geo'].shape[1]}-dimensional, the decoders take {dim}")
+        dec = Decoders(dim).load_arrays(decoder_arrays).to(self.cfg.device)
         dec.requires_grad_(False)
         return Model(NeuralPointCloud.from_state(cloud_state, self.cfg.device), dec, submap_id, stamp_ns)
 

@@ -41,9 +41,12 @@ def msg_to_cloud_state(msg: PointCloud2) -> dict[str, np.ndarray]:
     if f_geo.ndim != 2 or f_geo.shape != f_col.shape:
         raise ConversionError(f'feature fields have shapes {f_geo.shape} and {f_col.shape}')
     pos = np.stack([arr['x'], arr['y'], arr['z']], 1).astype(np.float32)
-    if not np.all(np.isfinite(pos)) or not np.all(np.isfinite(f_geo)) or not np.all(np.isfinite(f_col)):
+    r_query = np.asarray(arr['r_query'], np.float32)
+    if not all(np.all(np.isfinite(a)) for a in (pos, r_query, f_geo, f_col)):
         raise ConversionError('model cloud holds non-finite values')
-    return {'positions': pos, 'r_query': np.asarray(arr['r_query'], np.float32), 'f_geo': f_geo, 'f_col': f_col}
+    if np.any(r_query <= 0):
+        raise ConversionError('model cloud has points with a query radius <= 0')
+    return {'positions': pos, 'r_query': r_query, 'f_geo': f_geo, 'f_col': f_col}
 
 
 def tensors_to_multiarray(tensors: dict[str, np.ndarray], stamp_ns: int, frame_id: str = '') -> Float32MultiArray:
@@ -74,9 +77,10 @@ def multiarray_to_tensors(msg: Float32MultiArray) -> tuple[int, str, dict[str, n
     out = {}
     for d in msg.layout.dim[1:]:
         name, _, shape = d.label.rpartition(':')
-        if not name:
-            raise ConversionError(f'decoder tensor label {d.label!r} is not name:shape')
-        dims = () if shape == 'scalar' else tuple(int(s) for s in shape.split('x'))
+        parts = shape.split('x')
+        if not name or not (shape == 'scalar' or all(p.isdigit() for p in parts)):
+            raise ConversionError(f'decoder tensor label {d.label!r} is not name:shape (e.g. w:32x4)')
+        dims = () if shape == 'scalar' else tuple(int(p) for p in parts)
         if int(np.prod(dims)) != d.size or d.stride + d.size > len(data):
             raise ConversionError(f'decoder tensor {name} of shape {dims} does not fit the data')
         out[name] = data[d.stride:d.stride + d.size].reshape(dims).copy()

@@ -34,7 +34,9 @@ def pose_to_matrix(pose: Pose) -> np.ndarray:
     q = np.array([pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w])
     t = np.array([pose.position.x, pose.position.y, pose.position.z])
     n = np.linalg.norm(q)
-    if not (np.isfinite(q).all() and np.isfinite(t).all()) or abs(n - 1.0) > 1e-3:
+    if not np.isfinite(t).all():
+        raise ConversionError(f'pose has a non-finite position {t.tolist()}')
+    if not np.isfinite(q).all() or abs(n - 1.0) > 1e-3:
         raise ConversionError(f'pose has a non-unit or non-finite quaternion (|q| = {n:.6f})')
     T = np.eye(4)
     T[:3, :3] = Rotation.from_quat(q / n).as_matrix()
