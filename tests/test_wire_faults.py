@@ -20,10 +20,14 @@ from test_dds_processes import rclpy_node, start, stop  # noqa: F401  (rclpy_nod
 
 def test_malformed_graph_messages_are_rejected_and_nodes_keep_running(tmp_path, ros_env, small_bag,
                                                                        rclpy_node):  # noqa: F811
+    from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseArray, PoseStamped
     from sensor_msgs.msg import CameraInfo, Image, PointCloud2
     from std_msgs.msg import Float32MultiArray
     node = rclpy_node
+    health = {}                                                # /diagnostics: name -> (level, message, values)
+    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, lambda m: health.update(
+        {st.name: (st.level, st.message, {kv.key: kv.value for kv in st.values}) for st in m.status}), 10)
     frames, intr = read_bag_frames(small_bag)
     common = ['--params-file', str(preset_file('cpu')), '-p', f'output_dir:={tmp_path}', '-p', 'input_qos:=reliable']
     procs = {exe: start(exe, *common, *extra, env=ros_env, log=tmp_path / f'{exe}.log') for exe, extra in (
@@ -97,6 +101,11 @@ def test_malformed_graph_messages_are_rejected_and_nodes_keep_running(tmp_path, 
     time.sleep(5.0)
     for exe, proc in procs.items():
         assert proc.poll() is None, f'{exe} died:\n' + (tmp_path / f'{exe}.log').read_text()
+    # every node reports its health; the tracker's figures count what it tracked
+    assert {'tracker: tracking', 'mapper: mapping', 'loop_closer: loop closure'} <= set(health), health
+    assert int(health['tracker: tracking'][2]['frames_tracked']) >= 5, health
+    assert 'frames_without_pose' in health['mapper: mapping'][2]
+    assert 'pgo_runs' in health['loop_closer: loop closure'][2]
     logs = {exe: stop(proc, timeout=120) for exe, proc in procs.items()}
     assert all(p.returncode == 0 for p in procs.values()), logs
     assert (tmp_path / 'tracker' / 'trajectory.txt').exists() and (tmp_path / 'mapper' / 'submaps.json').exists()

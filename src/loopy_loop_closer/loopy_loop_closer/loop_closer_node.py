@@ -26,6 +26,7 @@ from loopy_msgs_py import topics
 from loopy_msgs_py.conversions.pose import (corrections_to_pose_array, stamp_to_ns,
                                            tracked_frame_to_submap_pose)
 from loopy_msgs_py.corrections import dense_corrections
+from loopy_msgs_py.node_diagnostics import OK, NodeDiagnostics
 from loopy_msgs_py.node_runtime import declare, parameters_dict, reject_unknown_parameters, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
 
@@ -53,6 +54,7 @@ class LoopCloserNode(Node):
         self.create_subscription(PoseStamped, topics.TRACKED_FRAMES, self._on_pose, topics.stream_qos())
         self.input = RGBDInput(self, self._on_frame)
         reject_unknown_parameters(self, LoopClosureConfig.keys())
+        NodeDiagnostics(self, 'loop closure', lambda: (OK, 'running', self.session.status()))
         self.create_timer(0.2, self._poll)
         restored = len(self.session.submaps)
         self.get_logger().info(f'loop closure: {vocabulary.words}-word vocabulary, top {cfg.top_k}, gap {cfg.min_gap}, '

@@ -34,6 +34,7 @@ from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
 from loopy_msgs_py.conversions.pose import (ns_to_stamp, pose_array_to_corrections, stamp_to_ns,
                                            tracked_frame_to_submap_pose)
 from loopy_msgs_py.corrections import dense_corrections
+from loopy_msgs_py.node_diagnostics import OK, WARN, NodeDiagnostics
 from loopy_msgs_py.node_runtime import declare, parameters_dict, reject_unknown_parameters, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
 
@@ -72,12 +73,23 @@ class MapperNode(Node):
         self.create_subscription(PoseArray, topics.CORRECTIONS, self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame, hold=self.max_pending)
         reject_unknown_parameters(self, SlamConfig.keys())
+        NodeDiagnostics(self, 'mapping', self._health)
         self.create_service(Trigger, '~/finalize', self._srv_finalize)
         self.create_service(Trigger, '~/save_map', self._srv_save)
         self.create_service(Trigger, '~/reset', self._srv_reset)
         self.get_logger().info(f'mapping on {device}, preset {cfg.preset}: every {cfg.mapping.every} frames, '
                                f'{cfg.mapping.iters} iterations x {cfg.mapping.pixels} pixels, window '
                                f'{cfg.mapping.window}')
+
+    def _health(self) -> tuple:
+        """/diagnostics: WARN when frames pile up without a pose (the tracker is behind or gone)."""
+        s = self.session
+        values = {'frames_received': s.frames, 'frames_mapped': s.mapped, 'submaps': len(s.submaps.submaps),
+                  'frames_without_pose': len(self.images), 'frames_rejected': self.input.rejected,
+                  'mapping_s_mean': round(self.t_map / s.mapped, 3) if s.mapped else 0.0}
+        if len(self.images) > self.max_pending // 2:
+            return WARN, f'{len(self.images)} frames waiting for a pose', values
+        return OK, 'mapping' if s.mapped else 'waiting for frames', values
 
     def _on_frame(self, stamp_ns, rgb, depth, intr) -> None:
         self.images[stamp_ns] = (rgb, depth, intr)

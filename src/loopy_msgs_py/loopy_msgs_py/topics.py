@@ -24,6 +24,7 @@ CORRECTIONS = '/loopy/corrections'
 LOOP_MARKERS = '/loopy/loop_closures/markers'
 LOOP_STATUS = '/loopy/loop_closer/status'
 PLAYER_ACK = '/loopy/ack'
+DIAGNOSTICS = '/diagnostics'                # each node's health, 1 Hz (diagnostic_msgs, as rqt_robot_monitor reads)
 
 # Frames (REP-105 / REP-103).
 MAP_FRAME = 'map'

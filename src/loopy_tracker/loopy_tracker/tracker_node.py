@@ -31,6 +31,7 @@ from loopy_msgs_py.conversions.model import msg_to_cloud_state, multiarray_to_te
 from loopy_msgs_py.conversions.pose import (matrices_to_path, matrix_to_odometry, matrix_to_pose_stamped, ns_to_stamp,
                                            pose_array_to_corrections)
 from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
+from loopy_msgs_py.node_diagnostics import OK, WARN, NodeDiagnostics
 from loopy_msgs_py.node_runtime import declare, parameters_dict, reject_unknown_parameters, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
 
@@ -73,6 +74,7 @@ class TrackerNode(Node):
         self.create_subscription(PoseArray, topics.CORRECTIONS, self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame)
         reject_unknown_parameters(self, SlamConfig.keys())
+        NodeDiagnostics(self, 'tracking', self._health)
         self.t_track = 0.0
         self.get_logger().info(f'tracking on {self.device}, preset {cfg.preset}, init {cfg.tracking.init}, '
                                f'{cfg.tracking.iters} iterations x {cfg.tracking.pixels} pixels, '
@@ -136,6 +138,19 @@ class TrackerNode(Node):
         if self.session.apply_corrections(corr) and self.session.frames:
             self.get_logger().info(f'loop-closure corrections for {len(corr)} submaps: path re-based')
             self._publish_path(ns_to_stamp(self.session.frames[-1].stamp_ns))
+
+    def _health(self) -> tuple:
+        """/diagnostics: WARN while the newest pose is not the solver's (no model yet, a failed solve)."""
+        frames = self.session.frames
+        values = {'frames_tracked': len(frames), 'frames_dropped': self.dropped, 'frames_rejected': self.input.rejected,
+                  'frames_queued': len(self.queue), **self.session.stats()}
+        if not frames:
+            return OK, 'waiting for frames', values
+        last = frames[-1]
+        values['submap'] = last.submap_id
+        if last.fallback and last.fallback != 'odometry mode':
+            return WARN, f'frame {last.index}: {last.fallback}', values
+        return OK, 'tracking', values
 
     def _publish_path(self, stamp) -> None:
         frames = self.session.frames
