@@ -31,7 +31,8 @@ def test_malformed_graph_messages_are_rejected_and_nodes_keep_running(tmp_path, 
     frames, intr = read_bag_frames(small_bag)
     common = ['--params-file', str(preset_file('cpu')), '-p', f'output_dir:={tmp_path}', '-p', 'input_qos:=reliable']
     procs = {exe: start(exe, *common, *extra, env=ros_env, log=tmp_path / f'{exe}.log') for exe, extra in (
-        ('tracker_node', ['-p', 'tracking_mode:=neural']), ('mapper_node', []), ('loop_closer_node', []))}
+        ('tracker_node', ['-p', 'tracking_mode:=neural']),
+        ('mapper_node', ['-p', 'mapping_first_iters:=5', '-p', 'mapping_iters:=5']), ('loop_closer_node', []))}
     q, latched, stream = topics.bag_qos(), topics.latched_qos(), topics.stream_qos()
     pub = {'color': node.create_publisher(Image, topics.COLOR_IMAGE, q),
            'depth': node.create_publisher(Image, topics.DEPTH_IMAGE, q),
@@ -103,7 +104,8 @@ def test_malformed_graph_messages_are_rejected_and_nodes_keep_running(tmp_path, 
         assert proc.poll() is None, f'{exe} died:\n' + (tmp_path / f'{exe}.log').read_text()
     # every node reports its health; the tracker's figures count what it tracked
     assert {'tracker: tracking', 'mapper: mapping', 'loop_closer: loop closure'} <= set(health), health
-    assert int(health['tracker: tracking'][2]['frames_tracked']) >= 5, health
+    tracker = health['tracker: tracking'][2]                  # live mode: a frame may supersede another
+    assert int(tracker['frames_tracked']) + int(tracker['frames_dropped']) >= 5, health
     assert 'frames_without_pose' in health['mapper: mapping'][2]
     assert 'pgo_runs' in health['loop_closer: loop closure'][2]
     logs = {exe: stop(proc, timeout=120) for exe, proc in procs.items()}
