@@ -19,6 +19,16 @@ from loopy_tracker.tracking import FrameTracker
 W, H = 160, 120
 
 
+@pytest.fixture(scope='module', autouse=True)
+def one_thread():
+    """One torch thread for this module: with two, parallel reductions sum in a run-dependent order and the
+    mapped fixture (hundreds of optimiser steps) differs from run to run; the solvers' results with it."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope='module')
 def scene():
     """A room and path whose frames 0-24 see 3-D structure along every axis (6 boxes, 3 cylinders, camera
@@ -91,6 +101,7 @@ def test_tracking_converges_from_perturbed_start(scene, mapped):
     cfg.tracking.solver, cfg.tracking.iters, cfg.tracking.pixels, cfg.tracking.pixel_sampling = \
         'adam', 100, 5000, 'gradient'
     t_err, r_err = pose_error(T_true, FrameTracker(cfg).track(m.cloud, m.decoders, f, T0).T_wc)
+    print(f'Adam: {t_err * 1000:.2f} mm, {r_err:.3f} deg')
     # 5000 pixels as the paper's TUM / ScanNet presets: over mapping seeds 0-2 this ends 0.7 to 2.2 mm off
     # (1500 pixels: 1.4 to 7.7 mm, the lowest-loss pose of a small sample scatters)
     assert t_err < 0.005 and r_err < 0.5, (t_err, r_err)
@@ -106,6 +117,7 @@ def test_levenberg_marquardt_closes_most_of_a_perturbed_start_in_ten_iterations(
         'gauss_newton', 10, 5000, 'gradient'
     r = FrameTracker(cfg).track(m.cloud, m.decoders, f, T0)
     t_err, r_err = pose_error(T_true, r.T_wc)
+    print(f'LM: {t_err * 1000:.2f} mm, {r_err:.3f} deg, {r.iterations} iterations')
     assert r.converged and r.iterations <= 10
     assert t_err < 0.01 and r_err < 1.0, (t_err, r_err)
 
