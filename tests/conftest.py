@@ -13,11 +13,23 @@ REPO = Path(__file__).resolve().parents[1]
 BUNDLED_BAG = REPO / 'bags' / 'synthetic_room_loop'
 VENV_BIN = Path(sys.executable).parent
 _domains = itertools.count()
+LIVE_PROCESSES: list = []        # node processes tests started (test_dds_processes.start)
 
 
 def next_domain_id() -> int:
     """Distinct per test (counter) and per pytest process (pid), inside Fast DDS's usable 1..101."""
     return 1 + (os.getpid() * 13 + next(_domains) * 7) % 100
+
+
+@pytest.fixture(autouse=True)
+def reap_node_processes():
+    """A node that a failed test left running would load the 2 cores under every later test: kill it."""
+    yield
+    while LIVE_PROCESSES:
+        proc = LIVE_PROCESSES.pop()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
 
 
 @pytest.fixture

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import VENV_BIN
+from conftest import LIVE_PROCESSES, VENV_BIN
 from loopy_msgs_py import topics
 from loopy_msgs_py.bags.bag_io import bag_topics, iter_bag, latched_topics, read_bag_frames, write_dataset_bag
 from loopy_msgs_py.conversions.image import image_to_depth, image_to_rgb
@@ -21,6 +21,7 @@ def start(name, *ros_args, env, log=None):
     proc = subprocess.Popen([str(VENV_BIN / name), '--ros-args', *ros_args], env=env,
                             stdout=out, stderr=subprocess.STDOUT, text=True)
     proc.log_path = log
+    LIVE_PROCESSES.append(proc)
     return proc
 
 

@@ -108,9 +108,9 @@ def test_tracking_converges_from_perturbed_start(scene, mapped):
 
 
 def test_levenberg_marquardt_closes_most_of_a_perturbed_start_in_ten_iterations(scene, mapped):
-    """The LM solver from the same start, 10 iterations: measured 5.5 to 6.3 mm / 0.45 to 0.53 deg over three
-    maps of this fixture (mapping is not bit-reproducible), so it does not yet meet the 5 mm / 0.5 deg Adam
-    meets in 100 iterations (issue 10's target for it); this guards what it does reach."""
+    """The LM solver from the same start, 10 iterations: measured 7.71 mm / 0.755 deg on this (one-thread)
+    fixture, 5.5 to 6.3 mm / 0.45 to 0.53 deg on three two-thread maps of it, so it does not yet meet the
+    5 mm / 0.5 deg Adam meets in 100 iterations (issue 10's target for it); this guards what it does reach."""
     cfg, m = mapped
     f, T0, T_true = perturbed_start(scene, cfg)
     cfg.tracking.solver, cfg.tracking.iters, cfg.tracking.pixels, cfg.tracking.pixel_sampling = \
