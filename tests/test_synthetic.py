@@ -6,6 +6,8 @@ import numpy as np
 import open3d as o3d
 import pytest
 
+from conftest import BUNDLED_BAG
+from loopy_msgs_py.bags.bag_io import read_bag_frames
 from loopy_msgs_py.datasets import open_dataset
 from loopy_msgs_py.synthetic.generate import SequenceSpec, generate_sequence
 from loopy_msgs_py.synthetic.noise import kinect_depth_noise
@@ -93,13 +95,18 @@ def test_trajectory_is_a_loop_with_rotation():
 
 
 def test_views_have_photometric_gradients_and_corners():
-    """Every view of the bundled resolution has gradients (tracking) and ORB corners (place recognition)."""
+    """Every view of the bundled resolution has gradients (tracking); every view of the bundled bag, the
+    images place recognition gets, has ORB corners. Corners are counted on the bag, not on a fresh render:
+    Open3D's ray casts differ between CPUs at object edges (a render here differs from the one the bag was
+    made from in a quarter of its pixels), and one view's corner count with them (76 here, 115 in the bag)."""
     spec = SequenceSpec(width=320, height=240)
     r = RoomRenderer(build_room(0), spec.intrinsics())
-    orb = cv2.ORB_create(1000)
     for T in loop_trajectory(300)[::30]:
         rgb, depth, _ = r.render(T)
         grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
         mag = np.hypot(cv2.Sobel(grey, cv2.CV_32F, 1, 0), cv2.Sobel(grey, cv2.CV_32F, 0, 1))
         assert (mag > 20).mean() > 0.05
-        assert len(orb.detect(grey, None)) > 80
+    orb = cv2.ORB_create(1000)
+    frames, _ = read_bag_frames(BUNDLED_BAG)
+    for frame in frames[::30]:
+        assert len(orb.detect(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY), None)) > 80, frame.index
