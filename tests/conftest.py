@@ -40,10 +40,12 @@ def ros_env(tmp_path):
 
 @pytest.fixture(scope='session')
 def small_sequence(tmp_path_factory):
-    """A 24-frame 160x120 synthetic TUM folder (noisy depth), shared by the session."""
+    """The first 24 frames (0.8 s) of a 300-frame loop, 160x120, noisy depth, shared by the session: the bundled
+    bag's camera speed. (24 frames of a whole loop moved 30 cm and 15 deg a frame: odometry failed on most,
+    every frame started a submap, and one run of the graph took five minutes.)"""
     from loopy_msgs_py.synthetic.generate import SequenceSpec, generate_sequence
     out = tmp_path_factory.mktemp('seq') / 'room'
-    return generate_sequence(out, SequenceSpec(frames=24, width=160, height=120, seed=3))
+    return generate_sequence(out, SequenceSpec(frames=24, width=160, height=120, seed=3, loop_frames=300))
 
 
 @pytest.fixture(scope='session')

@@ -1,6 +1,10 @@
-"""Bag-in/bag-out regression on the bundled loop bag: the whole graph in lockstep, guarded by the figures
-measured and recorded in bags/expected/synthetic_room_loop.json. Two full runs (with loop closure and
-finalize, without loop closure) and two 3-second slices for reproducibility."""
+"""Regression on the bundled loop bag, guarded by the figures measured and recorded in
+bags/expected/synthetic_room_loop.json.
+
+Default set: the whole system in-process (loopy-offline, loop closure and end of capture, deterministic) on
+all 300 frames, and the DDS graph (bag in, bag out, lockstep) on two 3-second slices for reproducibility.
+Slow set (``-m slow``): the DDS graph on all 300 frames, with and without loop closure, and the two drivers'
+ATEs against each other."""
 import json
 
 import pytest
@@ -23,9 +27,25 @@ def run_graph(tmp_path_factory, name, *extra):
     return out / 'run', json.loads((out / 'run' / 'metrics.json').read_text())
 
 
+def run_offline(tmp_path_factory, name, *extra):
+    out = tmp_path_factory.mktemp(name) / 'run'
+    run_exe('loopy-offline', str(BUNDLED_BAG), '--preset', 'cpu', '--out', str(out), '--deterministic',
+            '--render-every', '0', '--device', 'cpu', *extra, timeout=2400)
+    return out, json.loads((out / 'metrics.json').read_text())
+
+
+def check_trajectory(out, m, expected=EXPECTED):
+    """Every frame tracked, loops found and closed, the ATE and the scale hold, every submap mapped often."""
+    assert m['frames_in'] == FRAMES and m['frames_tracked'] == FRAMES and m['frames_dropped'] == 0
+    assert m['loops_detected'] >= 1 and m['loops_accepted'] >= 1 and m['pgo_runs'] >= 1
+    assert m['ate_rmse_m'] <= expected['ate_rmse_m'] + expected['tolerance_m']
+    assert abs(m['sim3_scale'] - 1) <= expected['sim3_scale_tolerance']
+    check_keyframe_windows(json.loads((out / 'mapper' / 'submaps.json').read_text())['submaps'])
+
+
 def check_graph_run(out, m, expected=EXPECTED):
     """The nodes ran as distinct processes, the expected topics flowed into the output bag, the ATE holds."""
-    assert m['frames_in'] == FRAMES and m['frames_tracked'] == FRAMES and m['frames_dropped'] == 0
+    check_trajectory(out, m, expected)
     assert m['nodes_missing'] == [] and len(set(m['processes'].values())) == len(m['processes']) == 5
     rec = bag_topics(out / 'output.mcap')
     for topic in (topics.POSE, topics.ODOMETRY, topics.TRACKED_FRAMES):
@@ -34,10 +54,6 @@ def check_graph_run(out, m, expected=EXPECTED):
                   topics.MAP_CLOUD, topics.SUBMAP_CLOUDS, topics.CORRECTIONS, topics.LOOP_MARKERS, topics.LOOP_STATUS):
         assert rec.get(topic, ('', 0))[1] > 0, topic
     assert m['submaps'] == rec[topics.KEYFRAMES][1]
-    assert m['loops_detected'] >= 1 and m['loops_accepted'] >= 1 and m['pgo_runs'] >= 1
-    assert m['ate_rmse_m'] <= expected['ate_rmse_m'] + expected['tolerance_m']
-    assert abs(m['sim3_scale'] - 1) <= expected['sim3_scale_tolerance']
-    check_keyframe_windows(json.loads((out / 'mapper' / 'submaps.json').read_text())['submaps'])
 
 
 def check_keyframe_windows(submaps):
@@ -59,7 +75,7 @@ def check_end_of_capture(out, m, expected=EXPECTED):
 
 
 def check_no_loop_closure(with_lc, no_lc, expected=EXPECTED):
-    assert no_lc['loops_detected'] == 0 and 'loop_closer_node' not in no_lc['processes']
+    assert no_lc['loops_detected'] == 0 and 'loop_closer_node' not in no_lc.get('processes', {})
     assert no_lc['ate_rmse_m'] <= expected['ate_rmse_m_no_lc'] + expected['tolerance_m']
     assert with_lc['ate_rmse_m'] <= 0.7 * no_lc['ate_rmse_m']           # loop closure cuts the drift by >= 30 %
 
@@ -74,16 +90,38 @@ def no_lc(tmp_path_factory):
     return run_graph(tmp_path_factory, 'nolc', '--no-loop-closure', '--no-finalize')
 
 
+@pytest.fixture(scope='module')
+def offline_lc(tmp_path_factory):
+    return run_offline(tmp_path_factory, 'offline_lc')
+
+
+def test_offline_trajectory_and_loop_closure(offline_lc):
+    check_trajectory(*offline_lc)
+
+
+def test_offline_end_of_capture_mesh_and_renders(offline_lc):
+    check_end_of_capture(*offline_lc)
+
+
+@pytest.mark.slow
 def test_graph_output_bag_and_ate(with_lc):
     check_graph_run(*with_lc)
 
 
+@pytest.mark.slow
 def test_end_of_capture_mesh_and_renders(with_lc):
     check_end_of_capture(*with_lc)
 
 
+@pytest.mark.slow
 def test_loop_closure_cuts_the_drift(with_lc, no_lc):
     check_no_loop_closure(with_lc[1], no_lc[1])
+
+
+@pytest.mark.slow
+def test_the_two_drivers_agree_with_loop_closure(with_lc, offline_lc):
+    """issue 14: with loop closure on all 300 frames, the graph's and loopy-offline's ATEs agree."""
+    assert abs(with_lc[1]['ate_rmse_m'] - offline_lc[1]['ate_rmse_m']) <= EXPECTED['tolerance_m']
 
 
 def test_a_second_run_reproduces_the_ate(tmp_path_factory):

@@ -19,6 +19,7 @@ import open3d as o3d
 
 from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.presets import coerce
+from loopy_msgs_py.rotation import rotation_angle_deg
 
 from .place_recognition import PlaceRecognizer
 from .pose_graph import PGOResult, SubmapPoseGraph
@@ -185,7 +186,7 @@ class LoopCloserSession:
         eye = np.eye(4)
         predicted = np.linalg.inv(self.corrections.get(c.target, eye)) @ self.corrections.get(c.source, eye)
         R = predicted[:3, :3].T @ c.transformation[:3, :3]
-        return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+        return rotation_angle_deg(R)
 
     def optimize(self) -> dict[int, np.ndarray]:
         loops = self.graph.loops

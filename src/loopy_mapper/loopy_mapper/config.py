@@ -54,8 +54,7 @@ class TrackingConfig:
     init: str = 'constant_velocity'  # initial guess: constant_velocity (paper), odometry, previous
     odometry_method: str = 'legacy'  # init odometry: Open3D 'legacy' or 'tensor' hybrid RGB-D odometry
     odometry_depth_max: float = 6.0  # m, depth beyond this is ignored by the odometry
-    normalize_depth: bool = True     # divide the depth residual by the rendered depth std (Eq. 3)
-    variance_floor: float = 1e-4     # m^2 added to the rendered variance, which is held constant (see deviations)
+    variance_floor: float = 1e-4     # m^2 added to the rendered variance (Eq. 3 divides by its root; held constant)
     mode: str = 'neural'             # 'neural': the prior refined by the solver; 'odometry': the prior alone
     solver: str = 'adam'             # 'adam' (paper) or 'gauss_newton' (Levenberg-Marquardt, see deviations)
     lm_damping: float = 1e-3         # initial Levenberg-Marquardt damping (times diag(H))

@@ -59,12 +59,9 @@ def prepare_frame(rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, cfg
 
 
 def sample_pixels(frame: PreparedFrame, n: int, rng: np.random.Generator, mode: str = 'uniform',
-                  pool: int = 75000, exclude: np.ndarray | None = None) -> np.ndarray:
+                  pool: int = 75000) -> np.ndarray:
     """Flat indices of pixels with valid depth: uniform, or uniform among the ``pool`` highest-gradient ones."""
-    valid = frame.valid.copy()
-    if exclude is not None:
-        valid[exclude] = False
-    cand = np.flatnonzero(valid)
+    cand = np.flatnonzero(frame.valid)
     if mode == 'gradient' and len(cand) > pool:
         cand = cand[np.argpartition(-frame.grad[cand], pool)[:pool]]
     elif mode not in ('uniform', 'gradient'):

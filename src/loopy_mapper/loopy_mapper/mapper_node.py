@@ -16,10 +16,7 @@ import json
 import time
 from pathlib import Path
 
-import cv2
-
 import numpy as np
-import open3d as o3d
 import torch
 from geometry_msgs.msg import PoseArray, PoseStamped
 from rclpy.node import Node
@@ -30,7 +27,6 @@ from std_srvs.srv import Trigger
 from loopy_msgs_py import topics
 from loopy_msgs_py.conversions.model import cloud_state_to_msg, tensors_to_multiarray
 from loopy_msgs_py.conversions.pointcloud import xyz_rgb_to_cloud
-from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
 from loopy_msgs_py.conversions.pose import (ns_to_stamp, pose_array_to_corrections, stamp_to_ns,
                                            tracked_frame_to_submap_pose)
 from loopy_msgs_py.corrections import dense_corrections
@@ -175,15 +171,9 @@ class MapperNode(Node):
         finally:
             torch.set_num_threads(threads)
         self.mesh = mesh
-        out = Path(self.save_dir) if self.save_dir else None
-        if out is not None:
-            self._save(out)
-            (out / 'finalize.json').write_text(json.dumps(stats, indent=2) + '\n')
-            rdir = out / 'renders'
-            rdir.mkdir(exist_ok=True)
-            for (depth, color, _), (f, _) in zip(renders, views):
-                cv2.imwrite(str(rdir / f'{f.index:05d}.png'), color[..., ::-1])
-                cv2.imwrite(str(rdir / f'{f.index:05d}_input.png'), f.rgb[..., ::-1])
+        if self.save_dir:
+            self._save(Path(self.save_dir))
+            self.session.write_finalize(Path(self.save_dir), stats, renders, views)
         self.get_logger().info(f'finalize: {stats["points_before_fusion"]} -> {stats["points_after_fusion"]} points, '
                                f'PSNR {stats["psnr_db_before_refinement"]:.2f} -> {stats["psnr_db"]:.2f} dB, '
                                f'mesh {stats["mesh_vertices"]} vertices')
@@ -210,19 +200,8 @@ class MapperNode(Node):
         return response
 
     def _save(self, out: Path) -> Path:
-        s = self.session
-        s.save(out)
-        xyz, rgb = s.map_cloud()
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.astype(np.float64)))
-        pcd.colors = o3d.utility.Vector3dVector(rgb.astype(np.float64) / 255.0)
-        o3d.io.write_point_cloud(str(out / 'map.ply'), pcd)
-        if self.mesh is not None:
-            o3d.io.write_triangle_mesh(str(out / 'mesh.ply'), self.mesh)
-        stamps, poses = s.trajectory()
-        if stamps:
-            write_tum_trajectory(out / 'trajectory.txt', stamps, poses)
-        self.get_logger().info(f'saved to {out}: {len(s.submaps.submaps)} submaps, map.ply ({len(xyz)} points)'
-                               + (', mesh.ply' if self.mesh is not None else '') + ', trajectory.txt')
+        written = self.session.write_outputs(out, self.mesh)
+        self.get_logger().info(f'saved to {out}: {written}')
         return out
 
     def finish(self) -> None:

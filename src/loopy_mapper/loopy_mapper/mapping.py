@@ -88,11 +88,11 @@ class RayPool:
     """Rays of the window frames with fixed samples, neighbour weights and local feature indices."""
 
     def __init__(self, cloud: NeuralPointCloud, frames: list[Keyframe], n_per_frame: int, cfg: SlamConfig,
-                 rng: np.random.Generator, exclude: dict[int, np.ndarray] | None = None):
+                 rng: np.random.Generator):
         rc, pc = cfg.render, cfg.points
         origins, dirs, depth, rgb, rq = [], [], [], [], []
         for kf in frames:
-            pix = sample_pixels(kf.frame, n_per_frame, rng, exclude=(exclude or {}).get(kf.index))
+            pix = sample_pixels(kf.frame, n_per_frame, rng)
             o, d = world_rays(kf.frame, kf.T_wc, pix)
             origins.append(o)
             dirs.append(d)
@@ -153,15 +153,14 @@ class Mapper:
             self.keyframes.append(current)
         return {'points_added': added, 'points': len(self.cloud), 'window': len(window), 'loss': loss}
 
-    def optimize(self, window: list[Keyframe], iters: int, exclude: dict[int, np.ndarray] | None = None,
-                 fixed_decoders: bool = False) -> float:
+    def optimize(self, window: list[Keyframe], iters: int, fixed_decoders: bool = False) -> float:
         """Eq. 4 over ``window``; ``fixed_decoders`` optimises only the point features (the final refinement,
         with the colour decoder and the encodings held)."""
         cfg, mc = self.cfg, self.cfg.mapping
         if iters <= 0 or len(self.cloud) == 0:
             return float('nan')
         per_frame = max(1, mc.pool_factor * mc.pixels // len(window))
-        pool = RayPool(self.cloud, window, per_frame, cfg, self.rng, exclude)
+        pool = RayPool(self.cloud, window, per_frame, cfg, self.rng)
         rays_ok = torch.nonzero(pool.ray_valid).squeeze(1)
         if len(rays_ok) == 0:
             return float('nan')

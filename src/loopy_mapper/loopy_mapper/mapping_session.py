@@ -9,11 +9,14 @@ import json
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
+import open3d as o3d
 import torch
 from safetensors.numpy import save_file
 
 from loopy_msgs_py.camera_model import Intrinsics
+from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
 
 from .config import SlamConfig
 from .decoders import make_decoders
@@ -145,3 +148,29 @@ class MappingSession:
         (out / 'submaps.json').write_text(json.dumps({'submaps': index, 'frames': self.frames,
                                                       'mapped': self.mapped}, indent=2) + '\n')
         return out
+
+    def write_outputs(self, out: Path, mesh: o3d.geometry.TriangleMesh | None = None) -> str:
+        """The model (save), map.ply (every submap's points in map), mesh.ply when given, trajectory.txt;
+        returns what was written, for the log."""
+        self.save(out)
+        xyz, rgb = self.map_cloud()
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.astype(np.float64)))
+        pcd.colors = o3d.utility.Vector3dVector(rgb.astype(np.float64) / 255.0)
+        o3d.io.write_point_cloud(str(out / 'map.ply'), pcd)
+        if mesh is not None:
+            o3d.io.write_triangle_mesh(str(out / 'mesh.ply'), mesh)
+        stamps, poses = self.trajectory()
+        if stamps:
+            write_tum_trajectory(out / 'trajectory.txt', stamps, poses)
+        return (f'{len(self.submaps.submaps)} submaps, map.ply ({len(xyz)} points)'
+                + (', mesh.ply' if mesh is not None else '') + ', trajectory.txt')
+
+    def write_finalize(self, out: Path, stats: dict, renders, views) -> None:
+        """finalize.json and the end-of-capture renders beside their input frames."""
+        out.mkdir(parents=True, exist_ok=True)
+        (out / 'finalize.json').write_text(json.dumps(stats, indent=2) + '\n')
+        rdir = out / 'renders'
+        rdir.mkdir(exist_ok=True)
+        for (_, color, _), (f, _) in zip(renders, views):
+            cv2.imwrite(str(rdir / f'{f.index:05d}.png'), color[..., ::-1])
+            cv2.imwrite(str(rdir / f'{f.index:05d}_input.png'), f.rgb[..., ::-1])

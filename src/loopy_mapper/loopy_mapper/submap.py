@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from loopy_msgs_py.rotation import rotation_angle_deg
+
 from .config import SlamConfig
 from .decoders import Decoders
 from .frame import PreparedFrame
@@ -25,8 +27,7 @@ from .neural_point_cloud import NeuralPointCloud
 def needs_new_submap(T_wc: np.ndarray, T_keyframe: np.ndarray, translation_m: float, rotation_deg: float) -> bool:
     """The global-keyframe rule: motion relative to the active submap's keyframe beyond theta or sigma."""
     rel = np.linalg.inv(T_keyframe) @ T_wc
-    angle = np.degrees(np.arccos(np.clip((np.trace(rel[:3, :3]) - 1) / 2, -1.0, 1.0)))
-    return bool(np.linalg.norm(rel[:3, 3]) > translation_m or angle > rotation_deg)
+    return bool(np.linalg.norm(rel[:3, 3]) > translation_m or rotation_angle_deg(rel) > rotation_deg)
 
 
 class MappingSchedule:

@@ -215,12 +215,16 @@ def run(a) -> int:
             if c.name not in order:
                 group.stop(c, a.stop_timeout)
     wall = time.monotonic() - t0
-    metrics = collect_metrics(out, bag, wall, [exe for _, exe, _, _ in present], [exe for _, exe, _ in missing])
+    from .evaluation.run_score import finalize_metrics, score_run
+    metrics = collect_metrics(out, wall, [exe for _, exe, _, _ in present], [exe for _, exe, _ in missing])
     if capture_s is not None:     # start to the end of the replay: the frames/s a camera would see
         metrics['capture_s'] = round(capture_s, 3)
         metrics['capture_fps'] = round(metrics['frames_tracked'] / capture_s, 3) if capture_s > 0 else 0.0
     if finalized is not None:
-        metrics.update(reconstruction_metrics(out, bag, finalized))
+        metrics.update(finalize_metrics(finalized))
+        if (out / 'mapper' / 'mesh.ply').exists():
+            shutil.copyfile(out / 'mapper' / 'mesh.ply', out / 'mesh.ply')
+    metrics.update(score_run(out, bag))
     metrics['processes'] = {c.name: c.proc.pid for c in group.children}
     metrics['respawns'] = {c.name: c.respawns for c in group.children if c.respawns}
     metrics['peak_rss_mb'] = group.peak_rss_mb
@@ -261,38 +265,14 @@ def finalize_map(env: dict, domain: int, timeout: float) -> dict | None:
         rclpy.shutdown(context=ctx)
 
 
-def reconstruction_metrics(out: Path, bag: Path, stats: dict) -> dict:
-    """metrics.json's reconstruction keys: the mapper's figures, and the mesh against the bag's GT mesh."""
-    keep = ('points_before_fusion', 'points_after_fusion', 'model_bytes', 'psnr_db', 'ssim',
-            'psnr_db_before_refinement', 'ssim_before_refinement', 'finalize_s', 'fusion_s', 'refine_s', 'mesh_s')
-    m = {k: stats[k] for k in keep if k in stats}
-    mesh_src = out / 'mapper' / 'mesh.ply'
-    if mesh_src.exists():
-        shutil.copyfile(mesh_src, out / 'mesh.ply')
-        gt = bag / 'gt_mesh.ply' if bag.is_dir() else bag.with_name('gt_mesh.ply')
-        if gt.exists():
-            import open3d as o3d
-            from .evaluation.mesh_metrics import depth_l1, mesh_metrics
-            from .bags.bag_io import read_ground_truth
-            from .evaluation.trajectory_metrics import evaluate_trajectory, read_tum_trajectory
-            est, ref = o3d.io.read_triangle_mesh(str(out / 'mesh.ply')), o3d.io.read_triangle_mesh(str(gt))
-            if (out / 'trajectory.txt').exists():   # the map frame starts at the first camera: align as the ATE does
-                est.transform(evaluate_trajectory(*read_tum_trajectory(out / 'trajectory.txt'),
-                                                  *read_ground_truth(bag)).alignment)
-            mm = mesh_metrics(est, ref, threshold=0.01)
-            m.update({k: mm[k] for k in ('f1_1cm', 'precision_1cm', 'recall_1cm', 'accuracy_m', 'completion_m')})
-            m['depth_l1_m'] = depth_l1(est, ref)
-    return m
-
-
-def collect_metrics(out: Path, bag: Path, wall_s: float, ran: list[str], missing: list[str]) -> dict:
+def collect_metrics(out: Path, wall_s: float, ran: list[str], missing: list[str]) -> dict:
     """metrics.json from what the run left: the player summary, output.mcap and the saved files."""
     from .outputs import extract_outputs
     summary_file = out / 'player_summary.json'
     summary = json.loads(summary_file.read_text()) if summary_file.exists() else {}
     m = {'frames_in': summary.get('frames_published', 0), 'wall_s': round(wall_s, 3),
          'nodes_run': ran, 'nodes_missing': missing}
-    m.update(extract_outputs(out, bag))
+    m.update(extract_outputs(out))
     stats = out / 'tracker' / 'tracking_stats.json'
     if stats.exists():        # frames_fallback, track_iters_mean, track_s_mean, tracking_mode
         m.update(json.loads(stats.read_text()))

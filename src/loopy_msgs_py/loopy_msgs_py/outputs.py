@@ -1,4 +1,5 @@
-"""What a run leaves behind, derived from its recorded output bag: trajectory, map and metrics."""
+"""What a run leaves behind, derived from its recorded output bag: trajectory, map and counts (the scores
+against ground truth are evaluation.run_score's)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -8,12 +9,12 @@ import numpy as np
 from . import topics
 
 
-def extract_outputs(out: Path, bag: Path) -> dict:
+def extract_outputs(out: Path) -> dict:
     """Writes trajectory.txt (unless a node saved it) and map.ply from output.mcap; returns metrics."""
     from .bags.bag_io import bag_topics, iter_bag
     from .conversions.pointcloud import cloud_to_xyz_rgb
     from .conversions.pose import path_to_matrices, pose_stamped_to_matrix, stamp_to_sec
-    from .evaluation.trajectory_metrics import evaluate_trajectory, read_tum_trajectory, write_tum_trajectory
+    from .evaluation.trajectory_metrics import write_tum_trajectory
 
     m: dict = {'frames_tracked': 0}
     rec = out / 'output.mcap'
@@ -52,11 +53,4 @@ def extract_outputs(out: Path, bag: Path) -> dict:
         m[key] = int(status.get(key, 0))
     submap_ids = {msg.decode().header.frame_id for msg in iter_bag(rec, {topics.SUBMAP_CLOUDS})}
     m['submaps'] = len(submap_ids)
-    if traj.exists():
-        from .bags.bag_io import read_ground_truth
-        gt_s, gt_p = read_ground_truth(bag)
-        est_s, est_p = read_tum_trajectory(traj)
-        if len(gt_s) >= 3 and len(est_s) >= 3:
-            tr = evaluate_trajectory(est_s, est_p, gt_s, gt_p)
-            m.update(ate_rmse_m=tr.ate_rmse_m, sim3_scale=tr.sim3_scale, ate_rmse_sim3_m=tr.ate_rmse_sim3_m)
     return m

@@ -4,15 +4,18 @@ The same ``TrackingSession`` and ``MappingSession`` the nodes run, fed in the lo
 ``loopy-slam run``: frame j is tracked against the model of the last frame mapped before j - lag
 (``lockstep_model_lag``), and every mapped frame's model is handed over as the mapper node publishes it.
 Submaps, the mapping schedule, the motion prior and loop closure (``LoopCloserSession``, registrations on
-its worker thread as in the node; ``--deterministic`` waits for them at each submap boundary) are the
-product's; the end of capture is not run here yet. The SLAM never reads ground truth: the first pose is the
-identity, and evaluation (when the source has ground truth) aligns the trajectory afterwards.
+its worker thread as in the node; ``--deterministic`` waits for them at each submap boundary) and the end of
+capture (``MappingSession.finalize``: fusion, refinement, renders, mesh) are the product's. It writes what
+``loopy-slam run`` writes (trajectory.txt, map.ply, mesh.ply, metrics.json with the same keys, less those only
+a DDS run has: nodes_run, nodes_missing, processes, respawns, topics_recorded). The SLAM never reads ground
+truth: the first pose is the identity, and the scoring (``evaluation.run_score``) runs afterwards.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import resource
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -26,6 +29,7 @@ from loopy_mapper.frame import prepare_frame
 from loopy_mapper.mapping_session import MappingSession
 from loopy_mapper.rendering import render_frame
 from loopy_msgs_py.corrections import dense_corrections
+from loopy_msgs_py.evaluation.run_score import finalize_metrics, score_run
 from loopy_msgs_py.presets import preset_params
 
 from .session import TrackingSession
@@ -48,22 +52,9 @@ def open_frames(path: str, max_frames: int = 0):
         yield f
 
 
-def trajectory_metrics(source: str, stamps, poses) -> dict:
-    """ATE keys against the source's ground truth, or nothing when it has none."""
-    from loopy_msgs_py.evaluation.cli import load_ground_truth
-    from loopy_msgs_py.evaluation.trajectory_metrics import evaluate_trajectory
-    try:
-        gt = load_ground_truth(source)
-        r = evaluate_trajectory(stamps, poses, *gt)
-    except (FileNotFoundError, ValueError, KeyError):
-        return {}
-    return {k: r.to_dict()[k] for k in ('ate_rmse_m', 'sim3_scale', 'ate_rmse_sim3_m', 'rpe_trans_rmse_m',
-                                        'rpe_rot_rmse_deg')}
-
-
 def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu', max_frames: int = 0,
                 render_every: int = 50, overrides: dict | None = None, tracking: str | None = None,
-                loop_closure: bool = True, deterministic: bool = False, log=print) -> dict:
+                loop_closure: bool = True, deterministic: bool = False, finalize: bool = True, log=print) -> dict:
     params = {**preset_params(preset), **(overrides or {})}
     cfg = load_preset(preset, overrides)
     cfg.device = device
@@ -115,33 +106,49 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
             kept[k] = (f, tf.submap_id, tf.T_local)
     if closer is not None:
         correct(closer.finish())
-    wall = time.monotonic() - t0
+    capture_s = time.monotonic() - t0
     from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
-    stamps = [x.stamp_ns * 1e-9 for x in tracker.frames]
-    poses = tracker.map_poses()
-    write_tum_trajectory(out / 'trajectory.txt', stamps, poses)
+    write_tum_trajectory(out / 'trajectory.txt', [x.stamp_ns * 1e-9 for x in tracker.frames], tracker.map_poses())
     (out / 'tracking.csv').write_text('frame,stamp,submap,loss,valid_rays,iterations,track_s,fallback\n' + ''.join(
         f'{x.index},{x.stamp_ns * 1e-9:.6f},{x.submap_id},{x.loss:.6f},{x.valid_rays},{x.iterations},'
         f'{x.track_s:.4f},{x.fallback}\n' for x in tracker.frames))
-    renders = out / 'renders'
-    renders.mkdir(exist_ok=True)
-    for k, (f, sid, T) in kept.items():
-        pf = prepare_frame(f.rgb, f.depth, f.intrinsics, cfg.points, device)
-        depth, color, _ = render_frame(mapper.submaps.submaps[sid].cloud, mapper.decoders, pf, T, cfg.render)
-        cv2.imwrite(str(renders / f'{k:05d}_color.png'), color[..., ::-1])
-        cv2.imwrite(str(renders / f'{k:05d}_depth.png'), np.clip(depth * 1000, 0, 65535).astype(np.uint16))
-        cv2.imwrite(str(renders / f'{k:05d}_input.png'), f.rgb[..., ::-1])
-    n = len(poses)
-    metrics = {'frames': n, 'wall_s': wall, 's_per_frame': wall / max(n, 1),
-               'points': sum(len(s.cloud) for s in mapper.submaps.submaps), 'submaps': len(mapper.submaps.submaps),
-               'mapped': mapper.mapped, 'map_s_mean': t_map / max(mapper.mapped, 1), **tracker.stats(),
-               'odometry_failures': tracker.prior.odometry_failures, **trajectory_metrics(source, stamps, poses),
+    if kept:
+        write_submap_renders(out / 'renders', kept, mapper, cfg)
+    stats, mesh = {}, None
+    if finalize and mapper.submaps.submaps:
+        t1 = time.monotonic()
+        mesh, stats, renders, views = mapper.finalize()
+        stats['finalize_s'] = time.monotonic() - t1
+        mapper.write_finalize(out / 'mapper', stats, renders, views)
+    log(f'saved to {out / "mapper"}: ' + mapper.write_outputs(out / 'mapper', mesh))
+    for name in ('map.ply', 'mesh.ply'):
+        if (out / 'mapper' / name).exists():
+            shutil.copyfile(out / 'mapper' / name, out / name)
+    n = len(tracker.frames)
+    wall = time.monotonic() - t0
+    metrics = {'frames_in': n, 'frames_tracked': n, 'frames_dropped': 0, 'wall_s': round(wall, 3),
+               'fps': round(n / wall, 3), 'capture_s': round(capture_s, 3), 'capture_fps': round(n / capture_s, 3),
+               'submaps': len(mapper.submaps.submaps), **tracker.stats(),
                **({k: closer.status()[k] for k in ('loops_detected', 'loops_accepted', 'pgo_runs')} if closer else
                   {'loops_detected': 0, 'loops_accepted': 0, 'pgo_runs': 0}),
+               **finalize_metrics(stats), **score_run(out, Path(source)),
+               'points': sum(len(s.cloud) for s in mapper.submaps.submaps), 'mapped': mapper.mapped,
+               'map_s_mean': t_map / max(mapper.mapped, 1), 'odometry_failures': tracker.prior.odometry_failures,
                'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 'preset': preset,
                'device': device}
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
     return metrics
+
+
+def write_submap_renders(renders: Path, kept: dict, mapper: MappingSession, cfg) -> None:
+    """--render-every: colour and depth of every kept frame from its own submap, beside the input."""
+    renders.mkdir(exist_ok=True)
+    for k, (f, sid, T) in kept.items():
+        pf = prepare_frame(f.rgb, f.depth, f.intrinsics, cfg.points, cfg.device)
+        depth, color, _ = render_frame(mapper.submaps.submaps[sid].cloud, mapper.decoders, pf, T, cfg.render)
+        cv2.imwrite(str(renders / f'{k:05d}_color.png'), color[..., ::-1])
+        cv2.imwrite(str(renders / f'{k:05d}_depth.png'), np.clip(depth * 1000, 0, 65535).astype(np.uint16))
+        cv2.imwrite(str(renders / f'{k:05d}_input.png'), f.rgb[..., ::-1])
 
 
 def main(argv=None) -> int:
@@ -156,6 +163,7 @@ def main(argv=None) -> int:
     ap.add_argument('--tracking', choices=('neural', 'odometry'), default=None,
                     help='the motion prior refined by the solver, or the prior alone (default: the preset\'s)')
     ap.add_argument('--no-loop-closure', action='store_true', help='do not run the loop closer')
+    ap.add_argument('--no-finalize', action='store_true', help='skip fusion, refinement and the mesh at the end')
     ap.add_argument('--deterministic', action='store_true',
                     help='wait for the loop closer\'s registrations at each submap boundary, so runs repeat')
     ap.add_argument('--set', nargs='*', default=[], metavar='KEY=VALUE',
@@ -166,6 +174,7 @@ def main(argv=None) -> int:
     overrides = dict(kv.split('=', 1) for kv in a.set)
     m = run_offline(a.source, Path(a.out), a.preset, a.device, a.max_frames, a.render_every, overrides=overrides,
                     tracking=a.tracking, loop_closure=not a.no_loop_closure, deterministic=a.deterministic,
+                    finalize=not a.no_finalize,
                     log=lambda s: print(s, file=sys.stderr))
     print(json.dumps(m, indent=2))
     return 0

@@ -93,7 +93,7 @@ class FrameTracker:
         med = depth_err.detach().abs()[valid].median()
         valid = valid & (depth_err.detach().abs() < tc.outlier_factor * med.clamp(min=1e-3))
         if sigma is None:
-            sigma = torch.sqrt(res.variance.detach() + tc.variance_floor) if tc.normalize_depth else 1.0
+            sigma = torch.sqrt(res.variance.detach() + tc.variance_floor)
         return depth_err / sigma, res.color - c_obs, valid, sigma
 
     def _adam(self, cloud, decoders, frame, pix, init_T_wc, iters) -> TrackingResult:

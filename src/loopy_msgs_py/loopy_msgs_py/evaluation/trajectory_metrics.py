@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..rotation import rotation_angle_deg
 from ..time_sync import match_sorted
 
 
@@ -97,7 +98,7 @@ def evaluate_trajectory(est_stamps, est_poses, gt_stamps, gt_poses, max_dt: floa
         dg = np.linalg.inv(G[k]) @ G[k + d]
         delta = np.linalg.inv(dg) @ de
         rel_t.append(np.linalg.norm(delta[:3, 3]))
-        rel_r.append(np.degrees(np.linalg.norm(Rotation.from_matrix(delta[:3, :3]).as_rotvec())))
+        rel_r.append(rotation_angle_deg(delta))
     rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if len(v) else float('nan')  # noqa: E731
     return TrajectoryReport(rms(err), float(err.mean()), float(err.max()), rms(rel_t), rms(rel_r),
                             len(pairs), T, err, aligned, G[:, :3, 3], scale, rms(err_s))

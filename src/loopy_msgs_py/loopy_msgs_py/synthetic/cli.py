@@ -16,8 +16,11 @@ def main(argv=None) -> int:
     ap.add_argument('--fps', type=float, default=30.0)
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--no-noise', action='store_true', help='exact depth (no Kinect-like noise)')
+    ap.add_argument('--loop-frames', type=int, default=0,
+                    help='frames of the whole loop (default: --frames); more writes the first part of a slower loop')
     a = ap.parse_args(argv)
-    spec = SequenceSpec(frames=a.frames, width=a.width, height=a.height, fps=a.fps, seed=a.seed, noise=not a.no_noise)
+    spec = SequenceSpec(frames=a.frames, width=a.width, height=a.height, fps=a.fps, seed=a.seed, noise=not a.no_noise,
+                        loop_frames=a.loop_frames)
 
     def progress(i, n):
         if i % 50 == 0 or i == n:

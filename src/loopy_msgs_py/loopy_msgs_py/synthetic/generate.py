@@ -28,6 +28,7 @@ class SequenceSpec:
     fps: float = 30.0
     seed: int = 0
     noise: bool = True
+    loop_frames: int = 0    # frames of the whole loop (0: ``frames``); more gives the first part of a slower loop
 
     def intrinsics(self) -> Intrinsics:
         f = self.width / 2 / np.tan(np.deg2rad(self.fov_x_deg) / 2)
@@ -41,7 +42,7 @@ def generate_sequence(out: str | Path, spec: SequenceSpec = SequenceSpec(), prog
     intr = spec.intrinsics()
     room = build_room(spec.seed)
     renderer = RoomRenderer(room, intr)
-    poses = loop_trajectory(spec.frames, seed=spec.seed)
+    poses = loop_trajectory(max(spec.loop_frames, spec.frames), seed=spec.seed)[:spec.frames]
     rng = np.random.default_rng(spec.seed + 12345)
     rgb_lines, depth_lines, stamps = [], [], []
     for i, T in enumerate(poses):
