@@ -1,22 +1,26 @@
 """Regression on the bundled loop bag, guarded by the figures measured and recorded in
 bags/expected/synthetic_room_loop.json.
 
-Default set: the whole system in-process (loopy-offline, loop closure and end of capture, deterministic) on
-all 300 frames, and the DDS graph (bag in, bag out, lockstep) on two 3-second slices for reproducibility.
-Slow set (``-m slow``): the DDS graph on all 300 frames, with and without loop closure, and the two drivers'
-ATEs against each other."""
+Default set: the first 100 frames without loop closure, through the DDS graph (bag in, bag out, lockstep) and
+through loopy-offline (the sessions in one process): the two drivers agree within a millimetre per pose, and
+the ATE holds. Slow set (``-m slow``, about an hour): all 300 frames with loop closure and the end of capture
+through both drivers, without loop closure through the graph, and two 3-second graph runs that must repeat.
+"""
 import json
 
+import numpy as np
 import pytest
 
 from conftest import BUNDLED_BAG, REPO, next_domain_id, run_exe
 from loopy_msgs_py import topics
 from loopy_msgs_py.bags.bag_io import bag_topics
+from loopy_msgs_py.evaluation.trajectory_metrics import read_tum_trajectory
 from loopy_msgs_py.process_env import ros_environment
 
 pytestmark = pytest.mark.timeout(3600)       # a test may include a 20-minute graph run
 EXPECTED = json.loads((REPO / 'bags' / 'expected' / f'{BUNDLED_BAG.name}.json').read_text())
 FRAMES = 300
+DDS_ONLY_KEYS = {'nodes_run', 'nodes_missing', 'processes', 'respawns', 'topics_recorded'}
 
 
 def run_graph(tmp_path_factory, name, *extra):
@@ -90,15 +94,38 @@ def no_lc(tmp_path_factory):
     return run_graph(tmp_path_factory, 'nolc', '--no-loop-closure', '--no-finalize')
 
 
+def test_first_100_frames_through_both_drivers(tmp_path_factory):
+    """Bag in, bag out, and issue 14's check: loopy-offline and the graph (lockstep, one torch thread per
+    process as the nodes) write the same trajectory, within 1 mm per pose, and the same metrics keys."""
+    n, flags = 100, ('--no-loop-closure', '--no-finalize')
+    dds, m_dds = run_graph(tmp_path_factory, 'first100_dds', *flags, '--duration', f'{(n - 0.5) / 30:.3f}')
+    off, m_off = run_offline(tmp_path_factory, 'first100_offline', *flags, '--max-frames', str(n), '--threads', '1')
+    (s_dds, p_dds), (s_off, p_off) = read_tum_trajectory(dds / 'trajectory.txt'), read_tum_trajectory(off / 'trajectory.txt')
+    assert len(s_dds) == len(s_off) == n and np.allclose(s_dds, s_off, atol=1e-6)
+    gap = np.linalg.norm(p_dds[:, :3, 3] - p_off[:, :3, 3], axis=1)
+    assert gap.max() <= 1e-3, f'frame {gap.argmax()} differs by {gap.max() * 1000:.2f} mm'
+    assert set(m_dds) - DDS_ONLY_KEYS <= set(m_off), 'loopy-offline writes every key of loopy-slam run'
+    assert m_dds['frames_tracked'] == n and m_dds['frames_dropped'] == 0 and m_dds['submaps'] == m_off['submaps']
+    rec = bag_topics(dds / 'output.mcap')
+    for topic in (topics.POSE, topics.ODOMETRY, topics.TRACKED_FRAMES):
+        assert rec[topic][1] == n, topic
+    for topic in (topics.PATH, topics.KEYFRAMES, topics.ACTIVE_SUBMAP_MODEL, topics.MAP_CLOUD):
+        assert rec.get(topic, ('', 0))[1] > 0, topic
+    assert m_dds['ate_rmse_m'] <= EXPECTED['ate_rmse_m_first_100_no_lc'] + EXPECTED['first_100_tolerance_m']
+    assert abs(m_dds['sim3_scale'] - 1) <= EXPECTED['sim3_scale_tolerance']
+
+
 @pytest.fixture(scope='module')
 def offline_lc(tmp_path_factory):
     return run_offline(tmp_path_factory, 'offline_lc')
 
 
+@pytest.mark.slow
 def test_offline_trajectory_and_loop_closure(offline_lc):
     check_trajectory(*offline_lc)
 
 
+@pytest.mark.slow
 def test_offline_end_of_capture_mesh_and_renders(offline_lc):
     check_end_of_capture(*offline_lc)
 
@@ -124,6 +151,7 @@ def test_the_two_drivers_agree_with_loop_closure(with_lc, offline_lc):
     assert abs(with_lc[1]['ate_rmse_m'] - offline_lc[1]['ate_rmse_m']) <= EXPECTED['tolerance_m']
 
 
+@pytest.mark.slow
 def test_a_second_run_reproduces_the_ate(tmp_path_factory):
     """Two lockstep runs of the bag's first 3 s (90 frames, enough to span submaps and mapping) agree."""
     slice_ = ('--no-loop-closure', '--no-finalize', '--duration', '3')
