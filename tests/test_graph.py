@@ -50,6 +50,11 @@ def test_graph_on_the_first_second_of_the_bundled_bag(tmp_path, ros_env):
     assert (out / 'mesh.ply').exists() and (out / 'mapper' / 'model.safetensors').exists()
     assert m['points_after_fusion'] <= m['points_before_fusion'] and m['psnr_db'] > 12
     assert {'f1_1cm', 'precision_1cm', 'recall_1cm', 'depth_l1_m', 'ssim', 'model_bytes'} <= set(m)
+    # ... and published the mesh for RViz / Foxglove: one latched TRIANGLE_LIST, the triangles of mesh.ply
+    meshes = [x.decode() for x in iter_bag(out / 'output.mcap', {topics.MESH})]
+    triangles = len(o3d.io.read_triangle_mesh(str(out / 'mesh.ply')).triangles)
+    assert len(meshes) == 1 and meshes[0].header.frame_id == topics.MAP_FRAME
+    assert triangles > 0 and len(meshes[0].points) == len(meshes[0].colors) == 3 * triangles
 
 
 def test_loop_closer_killed_mid_run_is_restarted_and_resumes(tmp_path, ros_env):

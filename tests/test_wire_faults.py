@@ -108,6 +108,12 @@ def test_malformed_graph_messages_are_rejected_and_nodes_keep_running(tmp_path, 
     assert int(tracker['frames_tracked']) + int(tracker['frames_dropped']) >= 5, health
     assert 'frames_without_pose' in health['mapper: mapping'][2]
     assert 'pgo_runs' in health['loop_closer: loop closure'][2]
+    # the final pose graph on demand: with no loop edge yet the loop closer says so
+    from std_srvs.srv import Trigger
+    client = node.create_client(Trigger, '/loop_closer/optimize')
+    assert client.wait_for_service(timeout_sec=30)
+    answer = client.call(Trigger.Request(), timeout_sec=60)
+    assert answer is not None and not answer.success and 'no loop closure yet' in answer.message
     logs = {exe: stop(proc, timeout=120) for exe, proc in procs.items()}
     assert all(p.returncode == 0 for p in procs.values()), logs
     assert (tmp_path / 'tracker' / 'trajectory.txt').exists() and (tmp_path / 'mapper' / 'submaps.json').exists()

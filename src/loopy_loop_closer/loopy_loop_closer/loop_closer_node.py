@@ -4,7 +4,9 @@ Subscribes: colour, depth, camera_info (synchronised) and /loopy/tracked_frames 
 submap's frame, frame_id submap_<id>). Publishes /loopy/corrections (geometry_msgs/PoseArray, latched:
 poses[i] is T_map<-submap_i for every submap so far), /loopy/loop_closures/markers (MarkerArray: accepted
 loop edges green, rejected red, between the corrected keyframe positions) and /loopy/loop_closer/status
-(diagnostic_msgs/DiagnosticArray: loops_detected, loops_accepted, pgo_runs, ...).
+(diagnostic_msgs/DiagnosticArray: loops_detected, loops_accepted, pgo_runs, ...). Service ~/optimize
+(std_srvs/Trigger): waits for the queued registrations and runs the pose graph now, publishing its
+corrections, so a user needs no SIGINT for the final graph.
 
 Restartable: completed submaps' surfaces, BoW entries and edges are written to ``state_dir`` as they are
 made, and a restarted node loads them (the submap in progress when it was killed is rebuilt from the frames
@@ -12,6 +14,7 @@ that arrive after the restart).
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +23,7 @@ from geometry_msgs.msg import Point, PoseArray, PoseStamped
 from rclpy.duration import Duration
 from rclpy.node import Node
 from std_msgs.msg import ColorRGBA
+from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from loopy_msgs_py import topics
@@ -56,6 +60,7 @@ class LoopCloserNode(Node):
         reject_unknown_parameters(self, LoopClosureConfig.keys())
         NodeDiagnostics(self, 'loop closure', lambda: (OK, 'running', self.session.status()))
         self.create_timer(0.2, self._poll)
+        self.create_service(Trigger, '~/optimize', self._srv_optimize)
         restored = len(self.session.submaps)
         self.get_logger().info(f'loop closure: {vocabulary.words}-word vocabulary, top {cfg.top_k}, gap {cfg.min_gap}, '
                                f'prefilter {cfg.prefilter}, l_min {cfg.l_min}'
@@ -93,6 +98,14 @@ class LoopCloserNode(Node):
             self._publish()
         elif wait:
             self._publish_status()
+
+    def _srv_optimize(self, request, response):
+        if self.session.optimize_now() is None:
+            response.success, response.message = False, 'no loop closure yet: nothing to optimise'
+        else:
+            self._publish()
+            response.success, response.message = True, json.dumps(self.session.status())
+        return response
 
     def _publish(self) -> None:
         s = self.session

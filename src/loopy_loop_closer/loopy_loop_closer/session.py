@@ -200,6 +200,14 @@ class LoopCloserSession:
         self.corrections = self.result.corrections
         return self.corrections
 
+    def optimize_now(self) -> dict[int, np.ndarray] | None:
+        """On demand (the node's ~/optimize): every queued registration in, then the pose graph once more;
+        None while there is no loop edge to optimise."""
+        new = self.poll(wait=True)
+        if new is None and self.graph.loops:
+            new = self.optimize()
+        return new
+
     def finish(self) -> dict[int, np.ndarray] | None:
         """End of capture: complete the active submap, wait for its registrations, optimise once more."""
         if self.active is not None:

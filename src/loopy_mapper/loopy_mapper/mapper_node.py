@@ -4,7 +4,8 @@ Subscribes: colour, depth, camera_info (synchronised) and /loopy/tracked_frames 
 submap's frame, frame_id submap_<id>; joined with the images by stamp; a new id starts a submap). After each mapping step it publishes the active
 submap model for the tracker (/loopy/active_submap/model as PointCloud2 with multi-count feature fields,
 /loopy/active_submap/decoders as Float32MultiArray; latched), the active submap's coloured cloud
-(/loopy/submaps/cloud, frame submap_<id>) and the assembled map (/loopy/map, frame map, latched).
+(/loopy/submaps/cloud, frame submap_<id>) and the assembled map (/loopy/map, frame map, latched); finalize
+publishes the mesh (/loopy/mesh, visualization_msgs/Marker TRIANGLE_LIST, frame map, latched).
 Services (std_srvs/Trigger): ~/finalize (end of capture: feature fusion, refinement, renders, mesh; the
 response message is the JSON of its figures), ~/save_map (mesh.ply, map.ply, trajectory.txt and the model as
 safetensors to the ``save_dir`` parameter, default output_dir/mapper), ~/reset (drop every submap).
@@ -23,8 +24,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker
 
 from loopy_msgs_py import topics
+from loopy_msgs_py.conversions.mesh import mesh_to_marker
 from loopy_msgs_py.conversions.model import cloud_state_to_msg, tensors_to_multiarray
 from loopy_msgs_py.conversions.pointcloud import xyz_rgb_to_cloud
 from loopy_msgs_py.conversions.pose import (ns_to_stamp, pose_array_to_corrections, stamp_to_ns,
@@ -65,6 +68,7 @@ class MapperNode(Node):
         self.dec_pub = self.create_publisher(Float32MultiArray, topics.ACTIVE_SUBMAP_DECODERS, latched)
         self.submap_pub = self.create_publisher(PointCloud2, topics.SUBMAP_CLOUDS, latched)
         self.map_pub = self.create_publisher(PointCloud2, topics.MAP_CLOUD, latched)
+        self.mesh_pub = self.create_publisher(Marker, topics.MESH, latched)
         self.create_subscription(PoseStamped, topics.TRACKED_FRAMES, self._on_pose, topics.stream_qos())
         self.create_subscription(PoseArray, topics.CORRECTIONS, self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame, hold=self.max_pending)
@@ -171,6 +175,9 @@ class MapperNode(Node):
         finally:
             torch.set_num_threads(threads)
         self.mesh = mesh
+        self.mesh_pub.publish(mesh_to_marker(np.asarray(mesh.vertices), np.asarray(mesh.triangles),
+                                             np.asarray(mesh.vertex_colors), self.map_frame,
+                                             self.get_clock().now().to_msg()))
         if self.save_dir:
             self._save(Path(self.save_dir))
             self.session.write_finalize(Path(self.save_dir), stats, renders, views)

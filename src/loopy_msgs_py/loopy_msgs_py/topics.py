@@ -22,6 +22,7 @@ SUBMAP_CLOUDS = '/loopy/submaps/cloud'
 MAP_CLOUD = '/loopy/map'
 CORRECTIONS = '/loopy/corrections'
 LOOP_MARKERS = '/loopy/loop_closures/markers'
+MESH = '/loopy/mesh'                         # the end-of-capture mesh (Marker TRIANGLE_LIST, latched)
 LOOP_STATUS = '/loopy/loop_closer/status'
 PLAYER_ACK = '/loopy/ack'
 DIAGNOSTICS = '/diagnostics'                # each node's health, 1 Hz (diagnostic_msgs, as rqt_robot_monitor reads)
