@@ -212,3 +212,38 @@ def test_player_rejects_bad_parameters(tmp_path, ros_env, small_bag):
     r = subprocess.run([str(VENV_BIN / 'bag_player_node'), '--ros-args', '-p', f'bag:={tmp_path / "missing"}'],
                        env=ros_env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and 'does not exist' in r.stderr
+
+
+def test_player_streams_a_long_bag_in_bounded_memory(tmp_path, ros_env, small_sequence):
+    """2,000 compressed 320x240 frames decode to 770 MB of raw images: the player streams them from disk and
+    stays under 500 MB (it held every decoded frame before). The frames are the small sequence's, upscaled,
+    encoded once and written again and again at 30 Hz."""
+    import cv2
+    from loopy_msgs_py.bags.bag_io import COMPRESSED_SUFFIX, BagWriter
+    from loopy_msgs_py.conversions.image import numpy_to_compressed
+    from loopy_msgs_py.conversions.pose import ns_to_stamp
+    ds = open_dataset(small_sequence)
+    encoded = [(numpy_to_compressed(cv2.resize(f.rgb, (320, 240)), 'jpeg'),
+                numpy_to_compressed(np.rint(cv2.resize(f.depth, (320, 240), interpolation=cv2.INTER_NEAREST) * 1000)
+                                    .astype(np.uint16))) for f in (ds[i] for i in range(len(ds)))]
+    bag = tmp_path / 'long'
+    with BagWriter(bag) as writer:
+        for i in range(2000):
+            ns = 1_700_000_000_000_000_000 + i * 33_333_333
+            for topic, msg in zip((topics.COLOR_IMAGE + COMPRESSED_SUFFIX['color'],
+                                   topics.DEPTH_IMAGE + COMPRESSED_SUFFIX['depth']), encoded[i % len(encoded)]):
+                msg.header.stamp = ns_to_stamp(ns)
+                writer.write(topic, msg, ns)
+    player = start('bag_player_node', '-p', f'bag:={bag}', '-p', 'rate:=0.0', '-p', 'publish_clock:=false',
+                   env=ros_env, log=tmp_path / 'player.log')
+    peak_kb = 0
+    while player.poll() is None:
+        try:
+            status = Path(f'/proc/{player.pid}/status').read_text()
+            peak_kb = max(peak_kb, int(status.split('VmHWM:')[1].split()[0]))
+        except (FileNotFoundError, IndexError, ProcessLookupError):
+            pass
+        time.sleep(0.1)
+    log = (tmp_path / 'player.log').read_text()
+    assert player.returncode == 0 and 'finished: 2000 frames published' in log, log
+    assert 0 < peak_kb < 500 * 1024, f'player peak RSS {peak_kb / 1024:.0f} MB'

@@ -2,7 +2,8 @@
 
 Messages go out as the stored CDR bytes, topics recorded as latched (transient local offered QoS) are
 offered latched again; image_transport-style compressed image topics are decoded and
-published raw on their base topic (``.../image_raw``), as a camera driver would. In lockstep mode a
+published raw on their base topic (``.../image_raw``), as a camera driver would. The bag streams from disk
+one frame at a time (a first pass reads only its stamps), so memory does not grow with its length. In lockstep mode a
 frame (all messages sharing one bag time) is published only after ``ack_topic`` has acknowledged the
 previous frame's stamp, so regression runs are deterministic whatever the CPU speed.
 """
@@ -10,8 +11,8 @@ from __future__ import annotations
 
 import json
 import time
-from collections import defaultdict
 from pathlib import Path
+from typing import Iterator
 
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
@@ -22,7 +23,7 @@ from std_msgs.msg import Header
 from .. import topics
 from ..conversions.pose import ns_to_stamp, stamp_to_ns
 from ..node_runtime import run_node
-from .bag_io import COMPRESSED_SUFFIX, decompressed, get_message, iter_bag, latched_topics
+from .bag_io import COMPRESSED_SUFFIX, bag_topics, decompressed, get_message, iter_bag, latched_topics
 
 
 class BagPlayer(Node):
@@ -53,12 +54,15 @@ class BagPlayer(Node):
         self.decompress = bool(p('decompress'))
         wanted = {t for t in p('topics') if t} or None
         qos = topics.qos_by_name(p('qos'))
-        self.frames = self._load(bag, wanted, float(p('start_offset')), float(p('duration')))
+        self.bag, self.wanted = bag, wanted
+        self.span, self.n_frames = self._scan(float(p('start_offset')), float(p('duration')))
         self.publishers_ = {}
         latched = latched_topics(bag)          # recorded as transient local: offered so again
-        for out_topic, msgtype in {(o, t) for f in self.frames for o, t, _ in f[1]}:
-            self.publishers_[out_topic] = self.create_publisher(get_message(msgtype), out_topic,
-                                                                latched.get(out_topic, qos))
+        for topic, (msgtype, _) in bag_topics(bag).items():
+            if wanted is None or topic in wanted:
+                out_topic, out_type = self._replayed_as(topic, msgtype)
+                self.publishers_[out_topic] = self.create_publisher(get_message(out_type), out_topic,
+                                                                    latched.get(out_topic, qos))
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK, 10) if p('publish_clock') else None
         self.acked: set[int] = set()
         if self.lockstep:
@@ -68,26 +72,42 @@ class BagPlayer(Node):
         self.wall_start = None
         self.published_frames = 0
         self.done = False
-        self.get_logger().info(f'{bag}: {len(self.frames)} frames on {len(self.publishers_)} topics, '
+        self.get_logger().info(f'{bag}: {self.n_frames} frames on {len(self.publishers_)} topics, '
                                f'rate {self.rate or "max"}, lockstep {self.lockstep}')
 
-    def _load(self, bag, wanted, offset, duration):
-        groups: dict[int, list] = defaultdict(list)
-        for m in iter_bag(bag, wanted):
-            out_topic, msgtype, data = m.topic, m.msgtype, m.data
-            if self.decompress and msgtype == 'sensor_msgs/msg/CompressedImage':
-                for suffix in COMPRESSED_SUFFIX.values():
-                    if out_topic.endswith(suffix):
-                        msg = decompressed(deserialize_message(data, CompressedImage))
-                        out_topic, msgtype, data = out_topic[:-len(suffix)], 'sensor_msgs/msg/Image', \
-                            serialize_message(msg)
-            groups[m.stamp_ns].append((out_topic, msgtype, data))
-        stamps = sorted(groups)
+    def _scan(self, offset: float, duration: float) -> tuple[tuple[int, int], int]:
+        """The replayed stamp range and its number of frames, from the stamps alone."""
+        stamps = sorted({m.stamp_ns for m in iter_bag(self.bag, self.wanted)})
         if not stamps:
-            return []
+            return (0, -1), 0
         t0 = stamps[0] + int(offset * 1e9)
         t1 = t0 + int(duration * 1e9) if duration > 0 else stamps[-1]
-        return [(s, groups[s]) for s in stamps if t0 <= s <= t1]
+        return (t0, t1), sum(1 for s in stamps if t0 <= s <= t1)
+
+    def _replayed_as(self, topic: str, msgtype: str) -> tuple[str, str]:
+        if self.decompress and msgtype == 'sensor_msgs/msg/CompressedImage':
+            for suffix in COMPRESSED_SUFFIX.values():
+                if topic.endswith(suffix):
+                    return topic[:-len(suffix)], 'sensor_msgs/msg/Image'
+        return topic, msgtype
+
+    def _frames(self) -> Iterator[tuple[int, list]]:
+        """(stamp, [(topic, CDR bytes)]) per bag time in the range, read and decoded as replayed."""
+        t0, t1 = self.span
+        stamp, msgs = None, []
+        for m in iter_bag(self.bag, self.wanted):
+            if not t0 <= m.stamp_ns <= t1:
+                continue
+            if m.stamp_ns != stamp and msgs:
+                yield stamp, msgs
+                msgs = []
+            stamp = m.stamp_ns
+            out_topic, out_type = self._replayed_as(m.topic, m.msgtype)
+            data = m.data if out_type == m.msgtype else \
+                serialize_message(decompressed(deserialize_message(m.data, CompressedImage)))
+            msgs.append((out_topic, data))
+        if msgs:
+            yield stamp, msgs
 
     def _on_ack(self, msg: Header):
         self.acked.add(stamp_to_ns(msg.stamp))
@@ -106,9 +126,11 @@ class BagPlayer(Node):
             spin_once(0.1)
         self.get_logger().info('readers ready: publishing')
         self.wall_start = time.monotonic()
-        wall0, bag0 = time.monotonic(), self.frames[0][0] if self.frames else 0
+        wall0, bag0 = None, None           # the replay clock starts at the first frame read
         prev_stamp = None
-        for stamp, msgs in self.frames:
+        for stamp, msgs in self._frames():
+            if bag0 is None:
+                wall0, bag0 = time.monotonic(), stamp
             if self.lockstep and prev_stamp is not None:
                 deadline = time.monotonic() + self.ack_timeout
                 while prev_stamp not in self.acked and time.monotonic() < deadline:
@@ -121,12 +143,12 @@ class BagPlayer(Node):
                     spin_once(min(delay, 0.05))
             if self.clock_pub is not None:
                 self.clock_pub.publish(Clock(clock=ns_to_stamp(stamp)))
-            for out_topic, _, data in msgs:
+            for out_topic, data in msgs:
                 self.publishers_[out_topic].publish(data)
             self.published_frames += 1
             prev_stamp = stamp
             if self.progress_every and self.published_frames % self.progress_every == 0:
-                self.get_logger().info(f'frame {self.published_frames}/{len(self.frames)}')
+                self.get_logger().info(f'frame {self.published_frames}/{self.n_frames}')
             spin_once(0.0)
         if self.lockstep and prev_stamp is not None:
             deadline = time.monotonic() + self.ack_timeout
@@ -138,7 +160,7 @@ class BagPlayer(Node):
     def finish(self) -> None:
         """Also on Ctrl-C: the summary says how far the replay got."""
         if self.summary_path:
-            summary = {'frames_published': self.published_frames, 'frames_in_bag_range': len(self.frames),
+            summary = {'frames_published': self.published_frames, 'frames_in_bag_range': self.n_frames,
                        'completed': self.done,
                        'wall_s': time.monotonic() - self.wall_start if self.wall_start else 0.0}
             Path(self.summary_path).write_text(json.dumps(summary, indent=2) + '\n')
