@@ -85,13 +85,14 @@ def main() -> None:
     o3d_poses, o3d_sf = open3d_model(frames)
     o3d_ate = evaluate_trajectory(stamps, o3d_poses, gt_s, gt_p).ate_rmse_m
     with tempfile.TemporaryDirectory() as tmp:
-        m = run_offline(a.bag, Path(tmp), 'cpu', max_frames=a.frames, render_every=0, log=lambda s: None)
+        m = run_offline(a.bag, Path(tmp), 'cpu', max_frames=a.frames, render_every=0, finalize=False,
+                        log=lambda s: None)
         from loopy_msgs_py.evaluation.trajectory_metrics import read_tum_trajectory
         est_s, est_p = read_tum_trajectory(Path(tmp) / 'trajectory.txt')
     ours_ate = evaluate_trajectory(est_s, est_p, gt_s, gt_p).ate_rmse_m
     print(f'\n{len(frames)} frames of {a.bag}')
     print(f'{"method":42s} {"ATE RMSE (cm)":>14s} {"s/frame":>8s}')
-    print(f'{"loopy-offline --preset cpu (neural points)":42s} {ours_ate * 100:14.2f} {m["s_per_frame"]:8.2f}')
+    print(f'{"loopy-offline --preset cpu (neural points)":42s} {ours_ate * 100:14.2f} {1 / m["capture_fps"]:8.2f}')
     print(f'{"open3d.t.pipelines.slam.Model (TSDF, 2 cm)":42s} {o3d_ate * 100:14.2f} {o3d_sf:8.3f}')
 
 

@@ -33,11 +33,12 @@ def main() -> None:
         for mode in a.modes:
             with tempfile.TemporaryDirectory() as tmp:
                 m = run_offline(src, Path(tmp), a.preset, max_frames=a.max_frames, render_every=0,
-                                overrides=overrides, tracking=mode, loop_closure=False, log=lambda s: None)
+                                overrides=overrides, tracking=mode, loop_closure=False, finalize=False,
+                                log=lambda s: None)
             print(f'{src.rstrip("/").split("/")[-1][:24]:24s} {mode:9s} {100 * m["ate_rmse_m"]:7.2f} '
                   f'{m["sim3_scale"]:7.4f} {1e3 * m["rpe_trans_rmse_m"]:7.2f} {m["rpe_rot_rmse_deg"]:7.3f} '
                   f'{m["frames_fallback"]:6d} {m["track_iters_mean"]:5.1f} {m["track_s_mean"]:7.3f} '
-                  f'{m["map_s_mean"]:6.2f} {m["s_per_frame"]:7.2f}', flush=True)
+                  f'{m["map_s_mean"]:6.2f} {1 / m["capture_fps"]:7.2f}', flush=True)
 
 
 if __name__ == '__main__':
