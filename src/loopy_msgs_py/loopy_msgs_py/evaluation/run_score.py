@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .cli import is_bag, load_ground_truth
+from .cli import load_ground_truth
 from .trajectory_metrics import evaluate_trajectory, read_tum_trajectory
 
 TRAJECTORY_KEYS = ('ate_rmse_m', 'sim3_scale', 'ate_rmse_sim3_m', 'rpe_trans_rmse_m', 'rpe_rot_rmse_deg')
@@ -19,7 +19,7 @@ def finalize_metrics(stats: dict) -> dict:
 
 
 def ground_truth_mesh(source: Path) -> Path | None:
-    """gt_mesh.ply beside a bag's files (folder, or next to a single .mcap) or in a dataset folder."""
+    """gt_mesh.ply in a bag or dataset folder, or beside a single .mcap or a TUM ground-truth file."""
     candidate = source / 'gt_mesh.ply' if source.is_dir() else source.with_name('gt_mesh.ply')
     return candidate if candidate.exists() else None
 
@@ -40,7 +40,7 @@ def score_run(out: Path, source: Path) -> dict:
         return {}
     tr = evaluate_trajectory(*est, *gt)
     scores = {k: tr.to_dict()[k] for k in TRAJECTORY_KEYS}
-    gt_mesh = ground_truth_mesh(source) if (is_bag(source) or source.is_dir()) else None
+    gt_mesh = ground_truth_mesh(source)
     if (out / 'mesh.ply').exists() and gt_mesh is not None:
         import open3d as o3d
         from .mesh_metrics import depth_l1, mesh_metrics
