@@ -5,6 +5,8 @@ once for a pool of rays per window frame and reused by every iteration.
 """
 from __future__ import annotations
 
+import importlib
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -130,6 +132,15 @@ class RayPool:
     def features(self, feats: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         """Interpolated ``feats`` at the flat pool samples q, (len(q), C)."""
         return (self.weights[q][..., None] * feats[self.local[q]]).sum(1)
+
+
+def preload_optimizer_runtime() -> threading.Thread:
+    """A process's first torch.optim optimizer imports torch._dynamo (5 to 12 s on 2 cores), which landed
+    inside the first mapping step. A session starts the import in the background when it is made, so it runs
+    while a node waits for its first frames."""
+    thread = threading.Thread(target=importlib.import_module, args=('torch._dynamo',), name='preload-torch-optim')
+    thread.start()
+    return thread
 
 
 class Mapper:

@@ -22,6 +22,7 @@ from .config import SlamConfig
 from .decoders import make_decoders
 from .frame import prepare_frame
 from .finalize import StoredFrame, fuse_submaps, image_quality, mesh_from_renders, refine, render_views
+from .mapping import preload_optimizer_runtime
 from .neural_point_cloud import NeuralPointCloud
 from .rendering import point_colors
 from .submap import MappingSchedule, Submap, SubmapSet
@@ -30,6 +31,7 @@ from .submap import MappingSchedule, Submap, SubmapSet
 class MappingSession:
     def __init__(self, cfg: SlamConfig):
         self.cfg = cfg
+        preload_optimizer_runtime()
         torch.manual_seed(cfg.seed)
         self.decoders = make_decoders(cfg.points.feature_dim, cfg.seed, cfg.device)
         self.submaps = SubmapSet(cfg, self.decoders)

@@ -15,6 +15,7 @@ import torch
 from loopy_mapper.config import SlamConfig
 from loopy_mapper.decoders import Decoders
 from loopy_mapper.frame import prepare_frame
+from loopy_mapper.mapping import preload_optimizer_runtime
 from loopy_mapper.neural_point_cloud import NeuralPointCloud
 from loopy_mapper.submap import MappingSchedule, needs_new_submap
 from loopy_msgs_py.camera_model import Intrinsics
@@ -57,6 +58,8 @@ class TrackingSession:
         if cfg.tracking.mode not in TRACKING_MODES:
             raise ValueError(f'tracking_mode must be one of {TRACKING_MODES}, got {cfg.tracking.mode!r}')
         self.cfg = cfg
+        if cfg.tracking.mode == 'neural' and cfg.tracking.solver == 'adam':
+            preload_optimizer_runtime()
         self.theta, self.sigma = submap_translation_m, submap_rotation_deg
         self.tracker = FrameTracker(cfg)
         self.prior = MotionPrior.from_config(cfg.tracking)
