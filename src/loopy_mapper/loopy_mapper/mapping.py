@@ -135,9 +135,9 @@ class RayPool:
 
 
 def preload_optimizer_runtime() -> threading.Thread:
-    """A process's first torch.optim optimizer imports torch._dynamo (5 to 12 s on 2 cores), which landed
-    inside the first mapping step. A session starts the import in the background when it is made, so it runs
-    while a node waits for its first frames."""
+    """A process's first torch.optim optimizer imports torch._dynamo (5 to 12 s on 2 cores). A session starts
+    that import in the background when it is made: a tracker's first Adam solve comes after the first model,
+    long after it is done; the mapper's first step still overlaps it (41.3 -> 39.7 s measured, in the noise)."""
     thread = threading.Thread(target=importlib.import_module, args=('torch._dynamo',), name='preload-torch-optim')
     thread.start()
     return thread
