@@ -1,6 +1,7 @@
 """The tracker's motion prior alone (chained frame-to-frame RGB-D odometry, no map), per option.
 
 Run: .venv/bin/python bench/bench_motion_prior.py SOURCE [SOURCE ...] [--max-frames N] [--depth-max M]
+     [--methods legacy tensor model]
 SOURCE is a bag or dataset folder with ground truth (e.g. bags/synthetic_room_loop,
 ../shared/data/tum_fr1_rpy_qvga). Prints ATE (rigid), Sim(3) scale, failures and ms per frame for each
 method and iteration schedule of loopy_tracker.motion_prior.MotionPrior.
@@ -16,7 +17,8 @@ from loopy_tracker.motion_prior import MotionPrior
 from loopy_tracker.offline import open_frames
 
 OPTIONS = [('tensor', (6, 3, 1)), ('tensor', (10, 5, 3)), ('tensor', (20, 10, 5)),
-           ('legacy', (10, 5, 3)), ('legacy', (20, 10, 5)), ('legacy', (40, 20, 10))]
+           ('legacy', (10, 5, 3)), ('legacy', (20, 10, 5)), ('legacy', (40, 20, 10)),
+           ('model', (20, 10, 5))]
 
 
 def chain(frames, method, iterations, depth_max):
@@ -32,6 +34,7 @@ def main() -> None:
     ap.add_argument('sources', nargs='+')
     ap.add_argument('--max-frames', type=int, default=0)
     ap.add_argument('--depth-max', type=float, nargs='*', default=[6.0])
+    ap.add_argument('--methods', nargs='*', default=['legacy', 'tensor', 'model'])
     a = ap.parse_args()
     print(f'{"source":28s} {"method":7s} {"iters":11s} {"dmax":>5s} {"ATE cm":>7s} {"scale":>7s} '
           f'{"Sim3 cm":>7s} {"fail":>4s} {"ms/frame":>8s}')
@@ -39,7 +42,7 @@ def main() -> None:
         frames = list(open_frames(src, a.max_frames))
         gt = load_ground_truth(src)
         for depth_max in a.depth_max:
-            for method, iters in OPTIONS:
+            for method, iters in [o for o in OPTIONS if o[0] in a.methods]:
                 poses, s, fails = chain(frames, method, iters, depth_max)
                 r = evaluate_trajectory([f.stamp for f in frames], poses, *gt)
                 print(f'{src.rstrip("/").split("/")[-1][:28]:28s} {method:7s} {str(iters):11s} {depth_max:5.1f} '

@@ -141,6 +141,32 @@ def test_odometry_prior_recovers_frame_to_frame_motion(bag_frames):
     assert np.allclose(guess, constant_velocity(poses[-1], poses[-2]))
 
 
+def test_model_alignment_pulls_a_wrong_guess_onto_the_tsdf():
+    """Exact renders integrated at their true poses; the next frame, started 2.1 cm and 1.2 deg off, lands on
+    the model to within what a 1 cm TSDF resolves (measured 4.7 mm, 0.17 deg; 2.5 mm at 5 mm voxels)."""
+    from loopy_msgs_py.synthetic.generate import SequenceSpec
+    from loopy_msgs_py.synthetic.renderer import RoomRenderer
+    from loopy_msgs_py.synthetic.room import build_room
+    from loopy_msgs_py.synthetic.trajectory import loop_trajectory
+    from loopy_tracker.motion_prior import ModelAlignment
+    intr = SequenceSpec().intrinsics()
+    renderer = RoomRenderer(build_room(0), intr)
+    gt = loop_trajectory(300)[:6]
+    frames = [renderer.render(T)[:2] for T in gt]
+    align = ModelAlignment(intr, voxel=0.01, depth_max=3.0)
+    for k, (rgb, depth) in enumerate(frames[:-1]):
+        assert align.align(rgb, depth, gt[k], gt[k - 1] if k else None, min_fitness=0.3) is not None or k == 0
+    off = np.eye(4)
+    off[:3, :3] = Rotation.from_euler('xyz', [1.0, -0.5, 0.5], degrees=True).as_matrix()
+    off[:3, 3] = [0.015, -0.01, 0.01]
+    T = align.align(*frames[-1], gt[-1] @ off, gt[-2], min_fitness=0.3)
+    err = np.linalg.inv(gt[-1]) @ T
+    assert np.linalg.norm(err[:3, 3]) < 0.006
+    assert np.degrees(Rotation.from_matrix(err[:3, :3]).magnitude()) < 0.25
+    # a frame without depth is not aligned: the caller keeps its guess
+    assert align.align(frames[-1][0], np.zeros_like(frames[-1][1]), gt[-1], T, min_fitness=0.3) is None
+
+
 def test_tracking_and_mapping_sessions_agree_on_submaps_and_mapped_frames(bag_frames):
     """The tracker's decisions drive the mapper: same submap starts, same mapped frames, and a model."""
     frames, _ = bag_frames

@@ -52,8 +52,11 @@ class TrackingConfig:
     lr_trans: float = 0.002
     outlier_factor: float = 10.0     # pixels whose depth residual exceeds this times the median are masked
     init: str = 'constant_velocity'  # initial guess: constant_velocity (paper), odometry, previous
-    odometry_method: str = 'legacy'  # init odometry: Open3D 'legacy' or 'tensor' hybrid RGB-D odometry
+    odometry_method: str = 'legacy'  # init odometry: Open3D 'legacy' or 'tensor' hybrid RGB-D odometry, or
+                                     # 'model': the legacy guess aligned to a TSDF of the tracked frames
     odometry_depth_max: float = 6.0  # m, depth beyond this is ignored by the odometry
+    model_voxel: float = 0.01        # m, the 'model' method's TSDF voxel (Open3D dense SLAM's default)
+    model_depth_max: float = 3.0     # m, depth the 'model' method integrates and aligns (Kinect-class noise beyond)
     variance_floor: float = 1e-4     # m^2 added to the rendered variance (Eq. 3 divides by its root; held constant)
     mode: str = 'neural'             # 'neural': the prior refined by the solver; 'odometry': the prior alone
     solver: str = 'adam'             # 'adam' (paper) or 'gauss_newton' (Levenberg-Marquardt, see deviations)

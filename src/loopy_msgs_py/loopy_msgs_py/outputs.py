@@ -51,6 +51,6 @@ def extract_outputs(out: Path) -> dict:
         status = {kv.key: kv.value for st in msg.decode().status for kv in st.values}
     for key in ('loops_detected', 'loops_accepted', 'pgo_runs'):
         m[key] = int(status.get(key, 0))
-    submap_ids = {msg.decode().header.frame_id for msg in iter_bag(rec, {topics.SUBMAP_CLOUDS})}
-    m['submaps'] = len(submap_ids)
+    # submaps started: one global keyframe each (the last submap's cloud may still be mapping at the stop)
+    m['submaps'] = counts.get(topics.KEYFRAMES, 0)
     return m

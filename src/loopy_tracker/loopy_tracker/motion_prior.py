@@ -4,8 +4,10 @@ The paper starts each frame from a constant-velocity guess. With the few iterati
 of a centimetre in that guess is not recovered and compounds (measured, docs/deviations.md), so the
 ``odometry`` option starts instead from Open3D's frame-to-frame hybrid (photometric + geometric) RGB-D
 odometry, falling back to constant velocity when odometry fails. Two Open3D implementations are offered:
-``legacy`` (``pipelines.odometry.compute_rgbd_odometry``) and ``tensor`` (``t.pipelines.odometry``);
-bench/bench_motion_prior.py measures them.
+``legacy`` (``pipelines.odometry.compute_rgbd_odometry``) and ``tensor`` (``t.pipelines.odometry``).
+``model`` starts from the legacy guess and aligns the frame to a TSDF of the frames tracked so far (Open3D
+``t.pipelines.slam.Model``, point-to-plane ICP against its ray cast, as Open3D's dense SLAM does): frame-to-model,
+so the guess does not accumulate frame-to-frame drift. bench/bench_motion_prior.py measures them.
 """
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ import open3d.core as o3c
 from loopy_msgs_py.camera_model import Intrinsics
 
 MODES = ('constant_velocity', 'odometry', 'previous')
-METHODS = ('legacy', 'tensor')
+METHODS = ('legacy', 'tensor', 'model')
 
 
 def constant_velocity(prev: np.ndarray, prev2: np.ndarray | None) -> np.ndarray:
@@ -24,15 +26,65 @@ def constant_velocity(prev: np.ndarray, prev2: np.ndarray | None) -> np.ndarray:
     return prev if prev2 is None else prev @ (np.linalg.inv(prev2) @ prev)
 
 
+class ModelAlignment:
+    """Frame-to-model point-to-plane ICP against a TSDF that integrates each frame at its tracked pose.
+
+    A frame is integrated when the next one arrives, at the pose tracking settled on (not the guess)."""
+
+    def __init__(self, intr: Intrinsics, voxel: float, depth_max: float, depth_min: float = 0.1,
+                 block_count: int = 10000, iterations: tuple[int, ...] = (6, 3, 1)):
+        K = o3c.Tensor(intr.K.astype(np.float64))
+        device = o3c.Device('CPU:0')
+        self.depth_min, self.depth_max = depth_min, depth_max
+        self.model = o3d.t.pipelines.slam.Model(voxel, 16, block_count, o3c.Tensor(np.eye(4)), device)
+        self.input = o3d.t.pipelines.slam.Frame(intr.height, intr.width, K, device)
+        self.raycast = o3d.t.pipelines.slam.Frame(intr.height, intr.width, K, device)
+        self.criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in iterations]
+        self.frames = 0
+        self.pending = None         # the last frame's depth and colour, integrated at its final pose
+
+    def align(self, rgb_u8: np.ndarray, depth_m: np.ndarray, guess: np.ndarray, prev_pose: np.ndarray | None,
+              min_fitness: float) -> np.ndarray | None:
+        """The pose that aligns this frame to the model, from ``guess``; None when ICP fails (or no model)."""
+        if self.pending is not None and prev_pose is not None:
+            self._set(*self.pending)
+            self.model.update_frame_pose(self.frames, o3c.Tensor(prev_pose))
+            self.model.integrate(self.input, 1000.0, self.depth_max, 8.0)
+            self.frames += 1
+        depth_mm = (np.where(np.isfinite(depth_m), depth_m, 0) * 1000).clip(0, 65535).astype(np.uint16)
+        self.pending = (depth_mm, np.ascontiguousarray(rgb_u8))
+        if self.frames == 0:
+            return None
+        self._set(*self.pending)
+        self.model.update_frame_pose(self.frames, o3c.Tensor(guess))
+        self.model.synthesize_model_frame(self.raycast, 1000.0, self.depth_min, self.depth_max, 8.0, False)
+        try:
+            res = self.model.track_frame_to_model(self.input, self.raycast, 1000.0, self.depth_max, 0.07,
+                                                  o3d.t.pipelines.odometry.Method.PointToPlane, self.criteria)
+        except RuntimeError:
+            return None
+        delta = res.transformation.numpy()
+        if res.fitness < min_fitness or not np.all(np.isfinite(delta)):
+            return None
+        return guess @ delta
+
+    def _set(self, depth_mm: np.ndarray, rgb_u8: np.ndarray) -> None:
+        self.input.set_data_from_image('depth', o3d.t.geometry.Image(o3c.Tensor(depth_mm)))
+        self.input.set_data_from_image('color', o3d.t.geometry.Image(o3c.Tensor(rgb_u8)))
+
+
 class MotionPrior:
     def __init__(self, mode: str = 'constant_velocity', method: str = 'legacy',
                  iterations: tuple[int, ...] = (20, 10, 5), depth_min: float = 0.1, depth_max: float = 6.0,
-                 min_fitness: float = 0.3):
+                 min_fitness: float = 0.3, model_voxel: float = 0.01, model_depth_max: float = 3.0):
         if mode not in MODES:
             raise ValueError(f'tracking init must be one of {MODES}, got {mode!r}')
         if method not in METHODS:
             raise ValueError(f'odometry method must be one of {METHODS}, got {method!r}')
         self.mode, self.method, self.min_fitness = mode, method, min_fitness
+        self.model_voxel, self.model_depth_max = model_voxel, model_depth_max
+        self._model: ModelAlignment | None = None
+        self.model_failures = 0
         self.iterations = tuple(int(i) for i in iterations)
         self.depth_min, self.depth_max = depth_min, depth_max
         self._prev_rgbd = None
@@ -47,11 +99,12 @@ class MotionPrior:
     @staticmethod
     def from_config(tc) -> 'MotionPrior':
         """From a loopy_mapper.config.TrackingConfig."""
-        return MotionPrior(tc.init, tc.odometry_method, depth_max=tc.odometry_depth_max)
+        return MotionPrior(tc.init, tc.odometry_method, depth_max=tc.odometry_depth_max,
+                           model_voxel=tc.model_voxel, model_depth_max=tc.model_depth_max)
 
     def _rgbd(self, rgb_u8: np.ndarray, depth_m: np.ndarray):
         depth = np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32)
-        if self.method == 'legacy':
+        if self.method != 'tensor':
             return o3d.geometry.RGBDImage.create_from_color_and_depth(
                 o3d.geometry.Image(np.ascontiguousarray(rgb_u8)), o3d.geometry.Image(np.ascontiguousarray(depth)),
                 depth_scale=1.0, depth_trunc=self.depth_max, convert_rgb_to_intensity=True)
@@ -60,7 +113,7 @@ class MotionPrior:
 
     def _odometry(self, cur) -> np.ndarray | None:
         """T_prev_cur, or None when odometry does not converge to a well-supported motion."""
-        if self.method == 'legacy':
+        if self.method != 'tensor':
             ok, T, info = o3d.pipelines.odometry.compute_rgbd_odometry(
                 cur, self._prev_rgbd, self._K, np.eye(4), o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(),
                 self._legacy_option)
@@ -82,7 +135,7 @@ class MotionPrior:
         return T
 
     def _intrinsic(self, intr: Intrinsics):
-        if self.method == 'legacy':
+        if self.method != 'tensor':
             return o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
         return o3c.Tensor(intr.K.astype(np.float64))
 
@@ -96,8 +149,19 @@ class MotionPrior:
             if T_rel is None and self._prev_rgbd is not None and poses:
                 self.odometry_failures += 1
             self._prev_rgbd = cur
-            if T_rel is not None:
-                return poses[-1] @ T_rel
+            guess = self._fallback(poses) if T_rel is None else poses[-1] @ T_rel
+            if self.method != 'model':
+                return guess
+            if self._model is None:
+                self._model = ModelAlignment(intr, self.model_voxel, self.model_depth_max, self.depth_min)
+            aligned = self._model.align(rgb_u8, depth_m, guess, poses[-1] if poses else None, self.min_fitness)
+            if aligned is None and poses:
+                self.model_failures += 1
+            return guess if aligned is None else aligned
+        return self._fallback(poses)
+
+    def _fallback(self, poses: list[np.ndarray]) -> np.ndarray:
+        """The guess without odometry: the start, the previous pose, or constant velocity."""
         if not poses:
             return np.eye(4)
         if self.mode == 'previous':

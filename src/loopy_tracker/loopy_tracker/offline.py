@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import shutil
 import sys
@@ -133,7 +134,7 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
                   {'loops_detected': 0, 'loops_accepted': 0, 'pgo_runs': 0}),
                **finalize_metrics(stats), **score_run(out, Path(source)),
                'points': sum(len(s.cloud) for s in mapper.submaps.submaps), 'mapped': mapper.mapped,
-               'map_s_mean': t_map / max(mapper.mapped, 1), 'odometry_failures': tracker.prior.odometry_failures,
+               'map_s_mean': t_map / max(mapper.mapped, 1),
                'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 'preset': preset,
                'device': device}
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
@@ -151,6 +152,17 @@ def write_submap_renders(renders: Path, kept: dict, mapper: MappingSession, cfg)
         cv2.imwrite(str(renders / f'{k:05d}_input.png'), f.rgb[..., ::-1])
 
 
+def run_on_cpus(n: int, argv: list[str]) -> None:
+    """Re-execute this command confined to ``n`` CPUs unless it already is. Open3D sizes its thread pool from
+    the CPUs a process may use when it is imported, and its parallel sums (ICP, TSDF) run in an order that
+    depends on the pool: pinned after the import, two runs of the frame-to-model prior still differed by
+    1.5 mm over 40 frames; started pinned, they are equal."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) > n:
+        os.sched_setaffinity(0, cpus[:n])
+        os.execv(sys.executable, [sys.executable, '-m', 'loopy_tracker.offline', *argv])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='loopy-offline', description=__doc__)
     ap.add_argument('source', help='dataset folder (TUM, Replica, ScanNet) or bag')
@@ -159,7 +171,8 @@ def main(argv=None) -> int:
     ap.add_argument('--device', default='cuda' if torch.cuda.is_available() else 'cpu')
     ap.add_argument('--max-frames', type=int, default=0)
     ap.add_argument('--render-every', type=int, default=50, help='render every Nth frame (0: none)')
-    ap.add_argument('--threads', type=int, default=0, help='torch threads (0: leave as is)')
+    ap.add_argument('--threads', type=int, default=0,
+                    help='torch threads and CPUs (0: leave as is; 1 repeats Open3D\'s sums exactly)')
     ap.add_argument('--tracking', choices=('neural', 'odometry'), default=None,
                     help='the motion prior refined by the solver, or the prior alone (default: the preset\'s)')
     ap.add_argument('--no-loop-closure', action='store_true', help='do not run the loop closer')
@@ -170,6 +183,7 @@ def main(argv=None) -> int:
                     help='override preset values, e.g. tracking.iters=30 mapping_pixels=3000')
     a = ap.parse_args(argv)
     if a.threads:
+        run_on_cpus(a.threads, sys.argv[1:] if argv is None else list(argv))
         torch.set_num_threads(a.threads)
     overrides = dict(kv.split('=', 1) for kv in a.set)
     m = run_offline(a.source, Path(a.out), a.preset, a.device, a.max_frames, a.render_every, overrides=overrides,

@@ -125,7 +125,9 @@ class TrackingSession:
         return {'tracking_mode': self.cfg.tracking.mode, 'tracking_solver': self.cfg.tracking.solver,
                 'frames_fallback': sum(1 for f in fr if f.fallback),
                 'track_iters_mean': float(np.mean([f.iterations for f in solved])) if solved else 0.0,
-                'track_s_mean': float(np.mean([f.track_s for f in fr])) if fr else 0.0}
+                'track_s_mean': float(np.mean([f.track_s for f in fr])) if fr else 0.0,
+                'odometry_method': self.cfg.tracking.odometry_method,
+                'odometry_failures': self.prior.odometry_failures, 'model_failures': self.prior.model_failures}
 
     def correction(self, submap_id: int) -> np.ndarray:
         """T_map<-submap (loopy_msgs_py.corrections)."""

@@ -214,7 +214,7 @@ class TrackerNode(Node):
         frames = self.session.frames
         self.get_logger().info(f'{len(frames)} frames tracked, {self.dropped} dropped, '
                                f'{self.input.rejected} rejected, {self.session.prior.odometry_failures} '
-                               'odometry failures')
+                               f'odometry failures, {self.session.prior.model_failures} model alignment failures')
         if self.output_dir and frames:
             out = Path(self.output_dir) / 'tracker'
             out.mkdir(parents=True, exist_ok=True)

@@ -13,7 +13,7 @@
     mapping_window: 6
     tracking_init: odometry
     tracking_mode: odometry
-    odometry_method: legacy
+    odometry_method: model
     tracking_solver: gauss_newton
     tracking_iters: 3
     lockstep_model_lag: 4
