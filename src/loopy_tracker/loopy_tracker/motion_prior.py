@@ -31,15 +31,14 @@ class ModelAlignment:
 
     A frame is integrated when the next one arrives, at the pose tracking settled on (not the guess)."""
 
-    def __init__(self, intr: Intrinsics, voxel: float, depth_max: float, depth_min: float = 0.1,
-                 block_count: int = 10000, iterations: tuple[int, ...] = (6, 3, 1)):
+    def __init__(self, intr: Intrinsics, voxel: float, depth_max: float, depth_min: float = 0.1):
         K = o3c.Tensor(intr.K.astype(np.float64))
         device = o3c.Device('CPU:0')
         self.depth_min, self.depth_max = depth_min, depth_max
-        self.model = o3d.t.pipelines.slam.Model(voxel, 16, block_count, o3c.Tensor(np.eye(4)), device)
+        self.model = o3d.t.pipelines.slam.Model(voxel, 16, 10000, o3c.Tensor(np.eye(4)), device)
         self.input = o3d.t.pipelines.slam.Frame(intr.height, intr.width, K, device)
         self.raycast = o3d.t.pipelines.slam.Frame(intr.height, intr.width, K, device)
-        self.criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in iterations]
+        self.criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in (6, 3, 1)]
         self.frames = 0
         self.pending = None         # the last frame's depth and colour, integrated at its final pose
 
