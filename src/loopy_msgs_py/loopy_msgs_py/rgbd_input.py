@@ -5,7 +5,8 @@ not match, a frame older than the last one delivered. A fault that repeats every
 encoding, a size that differs from camera_info) is logged once per topic with what to change, then only
 counted. Frames that arrive before any camera_info are held (up to ``hold``) and delivered once it comes, so
 nothing is lost to a late camera_info. ``image_transport`` 'compressed' subscribes to image_transport's
-``<color_topic>/compressed`` and ``<depth_topic>/compressedDepth`` instead of the raw topics.
+``<color_topic>/compressed`` and ``<depth_topic>/compressedDepth`` instead of the raw topics. Frames are
+delivered undistorted (``undistortion.py``) when camera_info carries distortion.
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from .conversions.camera_info import camera_info_to_intrinsics
 from .conversions.image import message_to_depth, message_to_rgb
 from .node_runtime import declare
 from .time_sync import ApproximateTimeSynchronizer, header_stamp_ns
+from .undistortion import Undistortion
 
 FrameCallback = Callable[[int, np.ndarray, np.ndarray, object], None]
 TRANSPORTS = {'raw': (Image, '', ''), 'compressed': (CompressedImage, '/compressed', '/compressedDepth')}
@@ -45,6 +47,7 @@ class RGBDInput:
         self.held: deque = deque(maxlen=max(hold, 1))
         self.last_stamp = -1
         self.rejected = 0
+        self.undistort = Undistortion()
         self._reported: set = set()      # (topic, fault) already logged once
         self.sync = ApproximateTimeSynchronizer(2, 10, slop, self._on_pair)
         node.create_subscription(msg_type, color, lambda m: self.sync.add(0, m), qos)
@@ -122,4 +125,4 @@ class RGBDInput:
             self._reject('depth image has no valid pixel')
             return
         self.last_stamp = stamp
-        self.callback(stamp, rgb, depth, intr)
+        self.callback(stamp, *self.undistort(rgb, depth, intr))

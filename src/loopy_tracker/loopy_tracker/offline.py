@@ -37,7 +37,8 @@ from .session import TrackingSession
 
 
 def open_frames(path: str, max_frames: int = 0):
-    """Frames of a bag (folder with metadata.yaml or .mcap) or a dataset folder, without their GT poses."""
+    """Frames of a bag (folder with metadata.yaml or .mcap) or a dataset folder, undistorted, without their GT
+    poses."""
     from loopy_msgs_py.evaluation.cli import is_bag
     p = Path(path)
     if is_bag(p):
@@ -46,10 +47,13 @@ def open_frames(path: str, max_frames: int = 0):
     else:
         from loopy_msgs_py.datasets import open_dataset
         frames = open_dataset(p)
+    from loopy_msgs_py.undistortion import Undistortion
+    undistort = Undistortion()    # as the nodes' RGB-D input does
     n = len(frames) if not max_frames else min(max_frames, len(frames))
     for i in range(n):
         f = frames[i]
         f.gt_pose = None          # the SLAM never sees ground truth
+        f.rgb, f.depth, f.intrinsics = undistort(f.rgb, f.depth, f.intrinsics)
         yield f
 
 
