@@ -45,6 +45,11 @@ class ModelAlignment:
     def align(self, rgb_u8: np.ndarray, depth_m: np.ndarray, guess: np.ndarray, prev_pose: np.ndarray | None,
               min_fitness: float) -> np.ndarray | None:
         """The pose that aligns this frame to the model, from ``guess``; None when ICP fails (or no model)."""
+        # Open3D logs buffer reallocations at INFO on stdout (loopy-offline's stdout is its metrics JSON)
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+            return self._align(rgb_u8, depth_m, guess, prev_pose, min_fitness)
+
+    def _align(self, rgb_u8, depth_m, guess, prev_pose, min_fitness):
         if self.pending is not None and prev_pose is not None:
             self._set(*self.pending)
             self.model.update_frame_pose(self.frames, o3c.Tensor(prev_pose))
