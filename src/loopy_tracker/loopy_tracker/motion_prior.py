@@ -40,7 +40,7 @@ class ModelAlignment:
         self.raycast = o3d.t.pipelines.slam.Frame(intr.height, intr.width, K, device)
         self.criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in (6, 3, 1)]
         self.frames = 0
-        self.pending = None         # the last frame's depth and colour, integrated at its final pose
+        self.pending = False        # the input frame holds the last frame, integrated at its final pose next time
 
     def align(self, rgb_u8: np.ndarray, depth_m: np.ndarray, guess: np.ndarray, prev_pose: np.ndarray | None,
               min_fitness: float) -> np.ndarray | None:
@@ -50,16 +50,16 @@ class ModelAlignment:
             return self._align(rgb_u8, depth_m, guess, prev_pose, min_fitness)
 
     def _align(self, rgb_u8, depth_m, guess, prev_pose, min_fitness):
-        if self.pending is not None and prev_pose is not None:
-            self._set(*self.pending)
+        if self.pending and prev_pose is not None:       # the input frame still holds the last frame
             self.model.update_frame_pose(self.frames, o3c.Tensor(prev_pose))
             self.model.integrate(self.input, 1000.0, self.depth_max, 8.0)
             self.frames += 1
         depth_mm = (np.where(np.isfinite(depth_m), depth_m, 0) * 1000).clip(0, 65535).astype(np.uint16)
-        self.pending = (depth_mm, np.ascontiguousarray(rgb_u8))
+        self.input.set_data_from_image('depth', o3d.t.geometry.Image(o3c.Tensor(depth_mm)))
+        self.input.set_data_from_image('color', o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb_u8))))
+        self.pending = True
         if self.frames == 0:
             return None
-        self._set(*self.pending)
         self.model.update_frame_pose(self.frames, o3c.Tensor(guess))
         self.model.synthesize_model_frame(self.raycast, 1000.0, self.depth_min, self.depth_max, 8.0, False)
         try:
@@ -71,10 +71,6 @@ class ModelAlignment:
         if res.fitness < min_fitness or not np.all(np.isfinite(delta)):
             return None
         return guess @ delta
-
-    def _set(self, depth_mm: np.ndarray, rgb_u8: np.ndarray) -> None:
-        self.input.set_data_from_image('depth', o3d.t.geometry.Image(o3c.Tensor(depth_mm)))
-        self.input.set_data_from_image('color', o3d.t.geometry.Image(o3c.Tensor(rgb_u8)))
 
 
 class MotionPrior:
