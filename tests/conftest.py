@@ -62,3 +62,10 @@ def run_exe(name: str, *args, env=None, timeout=120, check=True) -> subprocess.C
     if check and r.returncode != 0:
         raise AssertionError(f'{name} failed ({r.returncode}):\n{r.stdout}\n{r.stderr}')
     return r
+
+
+def recorded_submap_ids(mcap: Path) -> set[str]:
+    """The submaps whose cloud a graph run's output bag holds (one frame_id per submap)."""
+    from loopy_msgs_py import topics
+    from loopy_msgs_py.bags.bag_io import iter_bag
+    return {msg.decode().header.frame_id for msg in iter_bag(mcap, {topics.SUBMAP_CLOUDS})}

@@ -6,7 +6,7 @@ import re
 import numpy as np
 import open3d as o3d
 
-from conftest import BUNDLED_BAG, run_exe
+from conftest import BUNDLED_BAG, recorded_submap_ids, run_exe
 from loopy_msgs_py import topics
 from loopy_msgs_py.bags.bag_io import bag_topics, iter_bag
 from loopy_msgs_py.conversions.model import msg_to_cloud_state, multiarray_to_tensors
@@ -30,8 +30,7 @@ def test_graph_on_the_first_second_of_the_bundled_bag(tmp_path, ros_env):
     mapped = rec[topics.ACTIVE_SUBMAP_MODEL][1]
     assert mapped >= n // 5 and rec[topics.ACTIVE_SUBMAP_DECODERS][1] == mapped
     assert rec[topics.MAP_CLOUD][1] == mapped and rec[topics.SUBMAP_CLOUDS][1] == mapped
-    submap_ids = {msg.decode().header.frame_id for msg in iter_bag(out / 'output.mcap', {topics.SUBMAP_CLOUDS})}
-    assert rec[topics.KEYFRAMES][1] == m['submaps'] == len(submap_ids) >= 1
+    assert rec[topics.KEYFRAMES][1] == m['submaps'] == len(recorded_submap_ids(out / 'output.mcap')) >= 1
     assert rec[topics.PATH][0] == 'nav_msgs/msg/Path'
     # the model as it went over the wire decodes into points and decoder tensors
     last = [msg for msg in iter_bag(out / 'output.mcap', {topics.ACTIVE_SUBMAP_MODEL, topics.ACTIVE_SUBMAP_DECODERS})]

@@ -11,9 +11,9 @@ import json
 import numpy as np
 import pytest
 
-from conftest import BUNDLED_BAG, REPO, next_domain_id, run_exe
+from conftest import BUNDLED_BAG, REPO, next_domain_id, recorded_submap_ids, run_exe
 from loopy_msgs_py import topics
-from loopy_msgs_py.bags.bag_io import bag_topics, iter_bag
+from loopy_msgs_py.bags.bag_io import bag_topics
 from loopy_msgs_py.evaluation.trajectory_metrics import read_tum_trajectory
 from loopy_msgs_py.process_env import ros_environment
 
@@ -57,7 +57,7 @@ def check_graph_run(out, m, expected=EXPECTED):
     for topic in (topics.PATH, topics.KEYFRAMES, topics.ACTIVE_SUBMAP_MODEL, topics.ACTIVE_SUBMAP_DECODERS,
                   topics.MAP_CLOUD, topics.SUBMAP_CLOUDS, topics.CORRECTIONS, topics.LOOP_MARKERS, topics.LOOP_STATUS):
         assert rec.get(topic, ('', 0))[1] > 0, topic
-    assert m['submaps'] == len({msg.decode().header.frame_id for msg in iter_bag(out / 'output.mcap', {topics.SUBMAP_CLOUDS})})
+    assert m['submaps'] == len(recorded_submap_ids(out / 'output.mcap'))
 
 
 def check_keyframe_windows(submaps):
