@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from conftest import run_exe
 from loopy_msgs_py.evaluation.image_metrics import psnr, ssim
-from loopy_msgs_py.evaluation.mesh_metrics import depth_l1, mesh_metrics
+from loopy_msgs_py.evaluation.mesh_metrics import cull_to_views, depth_l1, mesh_metrics
 from loopy_msgs_py.evaluation.plot import plot_trajectory_top_down
 from loopy_msgs_py.evaluation.trajectory_metrics import (evaluate_trajectory, read_tum_trajectory,
                                                          umeyama_rigid, write_tum_trajectory)
@@ -101,6 +101,24 @@ def test_mesh_metrics_identity_shift_and_icp(room_mesh):
     with_icp = mesh_metrics(shifted, room_mesh, n_points=50_000)
     assert with_icp['f1_1cm'] > 0.98
     np.testing.assert_allclose(np.array(with_icp['icp_alignment'])[:3, 3], [-0.02, 0.015, 0.0], atol=2e-3)
+
+
+def square(size: float, z: float) -> o3d.geometry.TriangleMesh:
+    """A size x size square facing the z axis at depth z, centred on it, in two triangles."""
+    h = size / 2
+    v = np.array([[-h, -h, z], [h, -h, z], [h, h, z], [-h, h, z]])
+    return o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector([[0, 1, 2], [0, 2, 3]]))
+
+
+def test_culling_keeps_what_a_camera_saw():
+    """A 0.5 m square at 2 m shadows 1 m^2 of a 2 m square at 4 m; a square behind the camera is unseen.
+    Seen: 0.25 + 4 - 1 = 3.25 m^2, less at most a 5 cm strip (the triangles' size) along the shadow's 4 m edge,
+    where a triangle with a vertex in the shadow is culled."""
+    from loopy_msgs_py.camera_model import Intrinsics
+    mesh = square(0.5, 2.0) + square(2.0, 4.0) + square(2.0, -2.0)
+    culled = cull_to_views(mesh, np.eye(4)[None], Intrinsics(64, 48, 40.0, 40.0, 31.5, 23.5))
+    assert 3.25 - 4 * 0.05 <= culled.get_surface_area() <= 3.25 + 1e-6, culled.get_surface_area()
+    assert np.asarray(culled.vertices)[:, 2].min() > 0
 
 
 def test_mesh_metrics_partial_reconstruction_lowers_recall(room_mesh):

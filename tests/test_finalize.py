@@ -6,7 +6,7 @@ from safetensors.numpy import load_file
 
 from loopy_mapper.config import load_preset
 from loopy_mapper.decoders import Decoders
-from loopy_mapper.finalize import StoredFrame, fuse_submaps, mesh_from_renders, refine, render_views
+from loopy_mapper.finalize import StoredFrame, fuse_submaps, mesh_from_depth, refine, render_views
 from loopy_mapper.mapping_session import MappingSession
 from loopy_mapper.neural_point_cloud import NeuralPointCloud
 from loopy_mapper.submap import SubmapSet
@@ -48,7 +48,7 @@ def mapped_session():
     rend = RoomRenderer(build_room(0, n_boxes=6, n_cylinders=3), intr)
     P = loop_trajectory(300, outward_deg=35.0)
     cfg = load_preset('cpu', {'mapping_first_iters': 60, 'mapping_iters': 10, 'map_every': 2, 'mesh_every': 2,
-                              'refine_iters': 80, 'mesh_voxel_m': 0.02})
+                              'quality_every': 2, 'refine_iters': 80, 'mesh_voxel_m': 0.02})
     s = MappingSession(cfg)
     for k in range(6):
         rgb, depth, _ = rend.render(P[2 * k])
@@ -74,7 +74,11 @@ def test_finalize_meshes_the_renders_and_the_saved_model_renders_the_same(tmp_pa
     s = mapped_session
     mesh, stats, renders, views = s.finalize()
     assert stats['points_after_fusion'] < stats['points_before_fusion']
-    assert len(mesh.vertices) > 1000 and stats['views'] == len(views) == 3
+    assert len(mesh.vertices) > 1000 and stats['views'] == 3 and mesh.has_vertex_colors()
+    # quality views: frame 1 was never mapped (held back; 3 starts a submap, 5 follows it), 0, 2 and 4 were
+    assert [f.index for f, _ in views] == [1, 0, 2, 4] and [f.held_back for f, _ in views] == [True, False, False, False]
+    assert stats['held_back_views'] == 1 and stats['mapped_views'] == 3
+    assert stats['psnr_db_mapped'] > 10 and stats['psnr_db'] > 10 and stats['render_depth_l1_m'] < 0.05
     # the mesh lies on the rendered surface: no half-voxel offset (depth of its vertices seen from view 0)
     f, T = views[0]
     pc = (np.asarray(mesh.vertices) - T[:3, 3]) @ T[:3, :3]
@@ -100,5 +104,5 @@ def test_mesh_from_renders_of_a_flat_wall_sits_on_it():
     depth = np.full((48, 64), 2.0, np.float32)
     views = [(StoredFrame(k, np.zeros((48, 64, 3), np.uint8), depth, intr, 0, np.eye(4)), np.eye(4)) for k in range(3)]
     renders = [(depth, np.full((48, 64, 3), 200, np.uint8), np.ones((48, 64), bool))] * 3
-    z = np.asarray(mesh_from_renders(renders, views, 0.02).vertices)[:, 2]
+    z = np.asarray(mesh_from_depth(renders, views, 0.02).vertices)[:, 2]
     assert len(z) > 100 and abs(np.median(z) - 2.0) < 1e-3

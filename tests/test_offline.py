@@ -11,7 +11,7 @@ def test_loopy_offline_writes_trajectory_map_mesh_renders_and_metrics(tmp_path, 
     out = tmp_path / 'off'
     r = run_exe('loopy-offline', str(small_bag), '--preset', 'cpu', '--out', str(out), '--threads', '1',
                 '--max-frames', '12', '--render-every', '10', '--device', 'cpu', '--tracking', 'neural',
-                '--set', 'tracking.iters=3', 'mapping.iters=3', 'mapping.first_iters=10', 'refine_iters=10',
+                '--set', 'tracking.iters=3', 'mapping.iters=3', 'mapping.first_iters=10', 'refine_iters=10', 'quality_every=4',
                 timeout=300)
     metrics = json.loads((out / 'metrics.json').read_text())
     assert metrics == json.loads(r.stdout)

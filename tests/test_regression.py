@@ -72,9 +72,12 @@ def check_keyframe_windows(submaps):
 def check_end_of_capture(out, m, expected=EXPECTED):
     assert (out / 'mesh.ply').exists()
     assert m['points_after_fusion'] < m['points_before_fusion']          # submaps overlap: fusion removes points
-    assert m['psnr_db'] > m['psnr_db_before_refinement']                 # refinement helps the same renders
+    assert m['psnr_db'] > m['psnr_db_before_refinement']                 # refinement helps the held-back renders
+    assert m['held_back_views'] > 0 and m['psnr_db_mapped'] > 0
     assert m['model_bytes'] > 0 and 0 < m['ssim'] <= 1
     assert m['f1_1cm'] >= expected['f1_1cm'] - expected['f1_tolerance']
+    assert m['f1_1cm_culled'] >= expected['f1_1cm_culled'] - expected['f1_tolerance']
+    assert m['f1_1cm_culled'] > m['f1_1cm']                              # the unseen GT surfaces are culled
     assert m['depth_l1_m'] <= expected['depth_l1_m'] + expected['depth_l1_tolerance_m']
 
 

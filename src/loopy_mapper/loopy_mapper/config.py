@@ -86,7 +86,8 @@ class MappingConfig:
     # more iterations than a mapping step, here the first frame's budget)
     refine_iters: int = 1500
     mesh_voxel: float = 0.01         # m, TSDF fusion of the final renders
-    mesh_every: int = 5              # render every Nth frame of the trajectory for the mesh and PSNR
+    mesh_every: int = 5              # render the depth of every Nth frame of the trajectory for the mesh
+    quality_every: int = 10          # frames per render-quality pair: one mapped view, one held-back frame
 
 
 @dataclass
@@ -105,7 +106,8 @@ class SlamConfig:
         'mapping_window': ('mapping', 'window'), 'mapping_iters': ('mapping', 'iters'),
         'mapping_first_iters': ('mapping', 'first_iters'), 'mapping_pixels': ('mapping', 'pixels'),
         'lambda_m': ('mapping', 'lambda_m'), 'refine_iters': ('mapping', 'refine_iters'),
-        'mesh_voxel_m': ('mapping', 'mesh_voxel'), 'mesh_every': ('mapping', 'mesh_every'), 'tracking_iters': ('tracking', 'iters'),
+        'mesh_voxel_m': ('mapping', 'mesh_voxel'), 'mesh_every': ('mapping', 'mesh_every'),
+        'quality_every': ('mapping', 'quality_every'), 'tracking_iters': ('tracking', 'iters'),
         'tracking_pixels': ('tracking', 'pixels'), 'tracking_pixel_sampling': ('tracking', 'pixel_sampling'),
         'tracking_gradient_pool': ('tracking', 'gradient_pool'), 'lambda_t': ('tracking', 'lambda_t'),
         'dynamic_resolution': ('points', 'dynamic_resolution'),

@@ -1,6 +1,7 @@
 """End of capture (paper Sec. 3.2, last part): feature fusion of all submaps into one global neural point
 cloud, refinement of its features over the global keyframes with the decoders fixed, and a mesh from
-TSDF-fusing renders of the final model along the estimated trajectory.
+TSDF-fusing rendered depth of the final model along the estimated trajectory, coloured by the colour decoder
+at its vertices. Render quality is scored on frames that were never mapped (held back) and on mapped ones.
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from .decoders import Decoders
 from .frame import prepare_frame
 from .mapping import Keyframe, Mapper
 from .neural_point_cloud import NeuralPointCloud
-from .rendering import render_frame
+from .rendering import colors_at, render_frame
 from .submap import Submap
 
 
@@ -32,6 +33,7 @@ class StoredFrame:
     intrinsics: Intrinsics
     submap_id: int
     T_local: np.ndarray
+    held_back: bool = False     # not mapped: kept to score renders of views the map was not fitted to
 
 
 def fuse_submaps(submaps: list[Submap]) -> tuple[NeuralPointCloud, dict]:
@@ -87,25 +89,43 @@ def refine(cloud: NeuralPointCloud, decoders: Decoders, cfg: SlamConfig, keyfram
         return mapper.optimize(window, iters, fixed_decoders=True)
 
 
-def render_views(cloud: NeuralPointCloud, decoders: Decoders, cfg: SlamConfig, views: list[tuple]):
-    """(depth, colour, valid) of the model at each (frame, T_map) view; samples centre on the frame's depth
-    as in Point-SLAM (the fallback band where it has none)."""
+def render_views(cloud: NeuralPointCloud, decoders: Decoders, cfg: SlamConfig, views: list[tuple],
+                 with_color: bool = True):
+    """(depth, colour or None, valid) of the model at each (frame, T_map) view; samples centre on the frame's
+    depth as in Point-SLAM (the fallback band where it has none)."""
     out = []
     for f, T in views:
         pf = prepare_frame(f.rgb, f.depth, f.intrinsics, cfg.points, cfg.device)
-        out.append(render_frame(cloud, decoders, pf, T, cfg.render))
+        out.append(render_frame(cloud, decoders, pf, T, cfg.render, with_color=with_color))
     return out
 
 
-def image_quality(renders, views) -> dict:
+def image_quality(renders, views, suffix: str = '') -> dict:
+    """Mean PSNR / SSIM of the rendered colour, and the mean |rendered - observed| depth over pixels where
+    both exist (``render_depth_l1_m``: the model's own depth, unlike the mesh-based ``depth_l1_m``)."""
+    if not views:
+        return {}
     p = [psnr(c, f.rgb) for (_, c, _), (f, _) in zip(renders, views)]
     s = [ssim(c, f.rgb) for (_, c, _), (f, _) in zip(renders, views)]
-    return {'psnr_db': float(np.mean(p)), 'ssim': float(np.mean(s))}
+    d = [float(np.abs(r - f.depth)[v & (f.depth > 0)].mean()) for (r, _, v), (f, _) in zip(renders, views)
+         if (v & (f.depth > 0)).any()]
+    return {'psnr_db' + suffix: float(np.mean(p)), 'ssim' + suffix: float(np.mean(s)),
+            'render_depth_l1_m' + suffix: float(np.mean(d)) if d else float('nan')}
 
 
-def mesh_from_renders(renders, views, voxel: float, truncation_voxels: float = 4.0) -> o3d.geometry.TriangleMesh:
-    """TSDF fusion of rendered depth and colour, marching cubes; rays without neighbours are left out."""
+def mesh_from_depth(renders, views, voxel: float, truncation_voxels: float = 4.0) -> o3d.geometry.TriangleMesh:
+    """TSDF fusion of rendered depth, marching cubes; rays without neighbours are left out. The grid needs a
+    colour attribute (deviation 18); the vertices are coloured afterwards by ``color_vertices``."""
     volume = TSDFVolume(voxel, truncation_voxels * voxel, block_count=2000)
-    for (depth, color, valid), (f, T) in zip(renders, views):
-        volume.integrate(np.where(valid & (depth > 0), depth, 0), color, f.intrinsics, T)
+    for (depth, _, valid), (f, T) in zip(renders, views):
+        grey = np.full((*depth.shape, 3), 128, np.uint8)
+        volume.integrate(np.where(valid & (depth > 0), depth, 0), grey, f.intrinsics, T)
     return volume.mesh()
+
+
+def color_vertices(mesh: o3d.geometry.TriangleMesh, cloud: NeuralPointCloud, decoders: Decoders) -> None:
+    """The colour decoder at each vertex (one sample per vertex instead of five per pixel of every view)."""
+    v = np.asarray(mesh.vertices, np.float32)
+    if len(v):
+        rgb = colors_at(cloud, decoders, v)
+        mesh.vertex_colors = o3d.utility.Vector3dVector(rgb.astype(np.float64) / 255.0)

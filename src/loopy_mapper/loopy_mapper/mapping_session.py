@@ -21,7 +21,7 @@ from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
 from .config import SlamConfig
 from .decoders import make_decoders
 from .frame import prepare_frame
-from .finalize import StoredFrame, fuse_submaps, image_quality, mesh_from_renders, refine, render_views
+from .finalize import StoredFrame, color_vertices, fuse_submaps, image_quality, mesh_from_depth, refine, render_views
 from .mapping import preload_optimizer_runtime
 from .neural_point_cloud import NeuralPointCloud
 from .rendering import point_colors
@@ -39,7 +39,7 @@ class MappingSession:
         self.frames = 0
         self.mapped = 0
         self._colors: dict[int, np.ndarray] = {}      # colours of completed submaps (they no longer change)
-        self.stored: list[StoredFrame] = []            # every mesh_every-th frame and every global keyframe
+        self.stored: list[StoredFrame] = []            # mesh views, global keyframes and held-back frames
         self.keyframe_indices: set[int] = set()
         self.final: NeuralPointCloud | None = None     # the fused, refined global cloud after finalize()
 
@@ -51,10 +51,11 @@ class MappingSession:
         if self.submaps.active is None:
             new_submap = True                      # the first frame always starts submap 0
         mapping = self.schedule.step(new_submap)
-        if new_submap or index % self.cfg.mapping.mesh_every == 0:
+        held_back = not mapping and self.is_held_back(index)
+        if new_submap or index % self.cfg.mapping.mesh_every == 0 or held_back:
             sid = self.submaps.active.id + 1 if new_submap and self.submaps.active else \
                 (self.submaps.active.id if self.submaps.active else 0)
-            self.stored.append(StoredFrame(index, rgb, depth, intr, sid, T_local.copy()))
+            self.stored.append(StoredFrame(index, rgb, depth, intr, sid, T_local.copy(), held_back))
             if new_submap:
                 self.keyframe_indices.add(index)
         active = self.submaps.active
@@ -77,35 +78,53 @@ class MappingSession:
         info.update(submap=active.id, inherited=len(active.inherited), iters=iters)
         return info
 
+    def is_held_back(self, index: int) -> bool:
+        """One frame per quality_every frames, midway between the mapped quality views (if it is not mapped)."""
+        q = max(self.cfg.mapping.quality_every, 2)
+        return index % q == min(q // 2 + 1, q - 1)
+
     def map_pose(self, f: StoredFrame) -> np.ndarray:
         return self.submaps.submaps[f.submap_id].correction @ f.T_local
 
     def finalize(self) -> tuple:
-        """Fusion, refinement, renders every mesh_every-th frame and the mesh; returns (mesh, stats, renders,
-        views)."""
+        """Fusion, refinement, depth renders every mesh_every-th frame, the mesh, and colour renders of the
+        quality views (psnr_db / ssim / render_depth_l1_m on held-back frames, ``*_mapped`` on mapped ones);
+        returns (mesh, stats, renders, views) with the quality views' renders."""
         mc = self.cfg.mapping
         t0 = time.monotonic()
         fused, stats = fuse_submaps(self.submaps.submaps)
         stats['fusion_s'] = time.monotonic() - t0
-        views = [(f, self.map_pose(f)) for f in self.stored if f.index % mc.mesh_every == 0]
+        views = [(f, self.map_pose(f)) for f in self.stored if f.index % mc.mesh_every == 0 and not f.held_back]
+        mapped_q = [v for v in views if v[0].index % mc.quality_every == 0]
+        held_q = [(f, self.map_pose(f)) for f in self.stored if f.held_back]
         keyframes = [(f, self.map_pose(f)) for f in self.stored if f.index in self.keyframe_indices]
         t0 = time.monotonic()
-        before = image_quality(render_views(fused, self.decoders, self.cfg, views), views)
-        stats['render_s_per_view'] = (time.monotonic() - t0) / max(len(views), 1)
+        before = image_quality(render_views(fused, self.decoders, self.cfg, held_q), held_q)
+        stats['render_s_per_view'] = (time.monotonic() - t0) / max(len(held_q), 1)
         t0 = time.monotonic()
         stats['refine_loss'] = refine(fused, self.decoders, self.cfg, keyframes, mc.refine_iters,
                                       np.random.default_rng(self.cfg.seed))
         stats['refine_s'] = time.monotonic() - t0
-        renders = render_views(fused, self.decoders, self.cfg, views)
-        stats.update(image_quality(renders, views))
-        stats.update(psnr_db_before_refinement=before['psnr_db'], ssim_before_refinement=before['ssim'],
-                     refine_iters=mc.refine_iters, refine_keyframes=len(keyframes), views=len(views))
         t0 = time.monotonic()
-        mesh = mesh_from_renders(renders, views, mc.mesh_voxel)
+        held_r = render_views(fused, self.decoders, self.cfg, held_q)
+        mapped_r = render_views(fused, self.decoders, self.cfg, mapped_q)
+        stats.update(image_quality(held_r, held_q))
+        stats.update(image_quality(mapped_r, mapped_q, '_mapped'))
+        stats.update(psnr_db_before_refinement=before.get('psnr_db', float('nan')),
+                     ssim_before_refinement=before.get('ssim', float('nan')), quality_s=time.monotonic() - t0,
+                     refine_iters=mc.refine_iters, refine_keyframes=len(keyframes), views=len(views),
+                     held_back_views=len(held_q), mapped_views=len(mapped_q))
+        t0 = time.monotonic()
+        rendered = {v[0].index: r for v, r in zip(mapped_q, mapped_r)}
+        rest = [v for v in views if v[0].index not in rendered]
+        rendered.update({v[0].index: r for v, r in zip(rest, render_views(fused, self.decoders, self.cfg, rest,
+                                                                            with_color=False))})
+        mesh = mesh_from_depth([rendered[f.index] for f, _ in views], views, mc.mesh_voxel)
+        color_vertices(mesh, fused, self.decoders)
         stats['mesh_s'] = time.monotonic() - t0
         stats.update(mesh_voxel_m=mc.mesh_voxel, mesh_vertices=len(mesh.vertices))
         self.final = fused
-        return mesh, stats, renders, views
+        return mesh, stats, held_r + mapped_r, held_q + mapped_q
 
     def submap_colors(self, sub: Submap) -> np.ndarray:
         if sub is not self.submaps.active and sub.id in self._colors:

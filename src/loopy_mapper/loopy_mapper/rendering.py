@@ -89,9 +89,10 @@ def render_rays(cloud: NeuralPointCloud, decoders: Decoders, origins: torch.Tens
 
 
 def render_frame(cloud: NeuralPointCloud, decoders: Decoders, frame, T_wc: np.ndarray, cfg: RenderConfig,
-                 k: int = 8, min_neighbors: int = 2, chunk: int = 20000) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Full-image depth (m), colour (uint8) and ray validity; pixels without observed depth use the frame's
-    median depth as their band centre (the fallback band)."""
+                 k: int = 8, min_neighbors: int = 2, chunk: int = 20000,
+                 with_color: bool = True) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Full-image depth (m), colour (uint8; None without ``with_color``) and ray validity; pixels without
+    observed depth use the frame's median depth as their band centre (the fallback band)."""
     with torch.no_grad():
         depth_obs = frame.depth.clone()
         valid_obs = depth_obs > 0
@@ -104,25 +105,35 @@ def render_frame(cloud: NeuralPointCloud, decoders: Decoders, frame, T_wc: np.nd
         for s in range(0, len(depth_obs), chunk):
             sl = slice(s, s + chunk)
             res = render_rays(cloud, decoders, t.expand(dirs[sl].shape[0], 3), dirs[sl], depth_obs[sl],
-                              2 * frame.r_add[sl], cfg, k, min_neighbors)
+                              2 * frame.r_add[sl], cfg, k, min_neighbors, with_color=with_color)
             out_d.append(res.depth)
             out_c.append(res.color)
             out_v.append(res.valid)
         h, w = frame.intrinsics.height, frame.intrinsics.width
         depth = torch.cat(out_d).reshape(h, w).cpu().numpy()
-        color = (torch.cat(out_c).clamp(0, 1).reshape(h, w, 3).cpu().numpy() * 255 + 0.5).astype(np.uint8)
+        color = (torch.cat(out_c).clamp(0, 1).reshape(h, w, 3).cpu().numpy() * 255 + 0.5).astype(np.uint8) \
+            if with_color else None
         return depth, color, torch.cat(out_v).reshape(h, w).cpu().numpy()
 
 
-def point_colors(cloud: NeuralPointCloud, decoders: Decoders, chunk: int = 50000) -> np.ndarray:
-    """(N, 3) uint8: the colour decoder at each point's own position (its neighbours' interpolated colour
-    feature), for publishing the cloud to other software."""
+def colors_at(cloud: NeuralPointCloud, decoders: Decoders, x: np.ndarray, radius: np.ndarray | None = None,
+              chunk: int = 50000) -> np.ndarray:
+    """(N, 3) uint8: the colour decoder at positions x (N, 3) from the colour features of their neighbours
+    within ``radius`` (default: the query radius of the nearest point); black where none is in reach."""
+    if radius is None:
+        radius = cloud.r_query[cloud.tree.query(x, k=1)[1]] if len(cloud) else np.zeros(len(x), np.float32)
     out = []
     with torch.no_grad():
-        for s in range(0, len(cloud), chunk):
-            x = cloud.positions[s:s + chunk]
-            nb = cloud.neighbours(x, cloud.r_query[s:s + chunk])
-            xt = torch.from_numpy(x).to(cloud.device)
-            out.append(decoders.rgb(xt, cloud.interpolate(xt, nb, cloud.f_col)).clamp(0, 1).cpu().numpy())
+        for s in range(0, len(x), chunk):
+            xs = np.ascontiguousarray(x[s:s + chunk], np.float32)
+            nb = cloud.neighbours(xs, radius[s:s + chunk])
+            xt = torch.from_numpy(xs).to(cloud.device)
+            rgb = decoders.rgb(xt, cloud.interpolate(xt, nb, cloud.f_col)).clamp(0, 1)
+            out.append((rgb * (nb.count > 0).to(rgb.device)[:, None]).cpu().numpy())
     rgb = np.concatenate(out) if out else np.zeros((0, 3), np.float32)
     return (rgb * 255 + 0.5).astype(np.uint8)
+
+
+def point_colors(cloud: NeuralPointCloud, decoders: Decoders) -> np.ndarray:
+    """(N, 3) uint8 colour of each point at its own position, for publishing the cloud to other software."""
+    return colors_at(cloud, decoders, cloud.positions, cloud.r_query)

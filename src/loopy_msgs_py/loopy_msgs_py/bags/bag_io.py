@@ -205,6 +205,13 @@ def read_bag_frames(path: str | Path) -> tuple[list[Frame], Intrinsics | None]:
                             poses.get(key)))
     return frames, intr
 
+def read_intrinsics(path: str | Path) -> Intrinsics | None:
+    """The colour camera's intrinsics from the bag's first camera_info (None when it has none)."""
+    for m in iter_bag(path, {topics.COLOR_INFO}):
+        return camera_info_to_intrinsics(m.decode())
+    return None
+
+
 def read_ground_truth(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(stamps in s, poses (N, 4, 4)) from a bag's /ground_truth/pose topic."""
     stamps, poses = [], []

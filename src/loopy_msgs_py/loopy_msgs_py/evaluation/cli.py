@@ -34,6 +34,18 @@ def load_ground_truth(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return np.array(ds.stamps)[keep], np.array([ds.gt_poses[i] for i in keep]).reshape(-1, 4, 4)
 
 
+def load_intrinsics(path: str | Path):
+    """The camera intrinsics of a bag or a dataset folder (None for a bare trajectory file)."""
+    path = Path(path)
+    if is_bag(path):
+        from ..bags.bag_io import read_intrinsics
+        return read_intrinsics(path)
+    if path.is_file():
+        return None
+    from ..datasets import open_dataset
+    return open_dataset(path).intrinsics
+
+
 def image_pairs(renders: Path, references: Path) -> list[tuple[Path, Path]]:
     refs = {p.stem: p for p in references.iterdir() if p.suffix.lower() in ('.png', '.jpg')}
     return [(p, refs[p.stem]) for p in sorted(renders.iterdir()) if p.stem in refs]

@@ -57,6 +57,51 @@ def mesh_metrics(est, gt, threshold: float = 0.01, n_points: int = 200_000, icp:
             'icp_alignment': np.asarray(T).tolist()}
 
 
+def split_long_edges(mesh: o3d.geometry.TriangleMesh, max_edge: float) -> o3d.geometry.TriangleMesh:
+    """The same surface in triangles no longer than ``max_edge``, each split at its longest edge's midpoint
+    (T-junctions are left: only the surface matters here), so that culling by vertex is fine-grained."""
+    v, t = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+    while True:
+        e = np.stack([np.linalg.norm(v[t[:, (k + 1) % 3]] - v[t[:, k]], axis=1) for k in range(3)], 1)
+        longest = e.argmax(1)
+        split = e[np.arange(len(t)), longest] > max_edge
+        if not split.any():
+            break
+        ts, k = t[split], longest[split]
+        a, b, c = (ts[np.arange(len(ts)), (k + j) % 3] for j in range(3))   # a-b is the longest edge
+        m = np.arange(len(v), len(v) + len(ts))
+        v = np.vstack([v, 0.5 * (v[a] + v[b])])
+        t = np.vstack([t[~split], np.stack([a, m, c], 1), np.stack([m, b, c], 1)])
+    out = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(t))
+    return out
+
+
+def cull_to_views(mesh: o3d.geometry.TriangleMesh, poses: np.ndarray, intr: Intrinsics, max_edge: float = 0.05,
+                  tolerance: float = 0.03, depth_max: float = 10.0) -> o3d.geometry.TriangleMesh:
+    """The triangles some camera saw, as NICE-SLAM and Point-SLAM cull the GT mesh before scoring: all three
+    vertices inside a view's image, in front of it, and not behind the surface its rays hit first (the mesh's
+    own ray cast at that view, plus ``tolerance``)."""
+    fine = split_long_edges(mesh, max_edge)
+    v, t = np.asarray(fine.vertices), np.asarray(fine.triangles)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(fine))
+    seen = np.zeros(len(v), bool)
+    for T in poses:
+        depth = render_depth(scene, T, intr)
+        pc = (v - T[:3, 3]) @ T[:3, :3]
+        z = pc[:, 2]
+        front = (z > 1e-3) & (z < depth_max)
+        u = np.round(intr.fx * pc[:, 0] / np.where(front, z, 1) + intr.cx).astype(np.int64)
+        r = np.round(intr.fy * pc[:, 1] / np.where(front, z, 1) + intr.cy).astype(np.int64)
+        inside = front & (u >= 0) & (u < intr.width) & (r >= 0) & (r < intr.height)
+        d = depth[r[inside], u[inside]]
+        seen[np.flatnonzero(inside)[(d > 0) & (z[inside] <= d + tolerance)]] = True
+    keep = seen[t].all(1)
+    out = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(t[keep]))
+    out.remove_unreferenced_vertices()
+    return out
+
+
 def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     from ..synthetic.trajectory import look_rotation
     fwd = target - eye

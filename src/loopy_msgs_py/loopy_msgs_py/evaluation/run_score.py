@@ -4,13 +4,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .cli import load_ground_truth
+import numpy as np
+
+from .cli import load_ground_truth, load_intrinsics
 from .trajectory_metrics import evaluate_trajectory, read_tum_trajectory
 
 TRAJECTORY_KEYS = ('ate_rmse_m', 'sim3_scale', 'ate_rmse_sim3_m', 'rpe_trans_rmse_m', 'rpe_rot_rmse_deg')
 MESH_KEYS = ('f1_1cm', 'precision_1cm', 'recall_1cm', 'accuracy_m', 'completion_m')
-FINALIZE_KEYS = ('points_before_fusion', 'points_after_fusion', 'model_bytes', 'psnr_db', 'ssim',
-                 'psnr_db_before_refinement', 'ssim_before_refinement', 'finalize_s', 'fusion_s', 'refine_s', 'mesh_s')
+CULL_VIEWS = 300    # GT poses, evenly over the sequence (all of them up to 300), that decide which GT surfaces were seen
+FINALIZE_KEYS = ('points_before_fusion', 'points_after_fusion', 'model_bytes', 'psnr_db', 'ssim', 'render_depth_l1_m',
+                 'psnr_db_mapped', 'ssim_mapped', 'render_depth_l1_m_mapped', 'psnr_db_before_refinement',
+                 'ssim_before_refinement', 'held_back_views', 'finalize_s', 'fusion_s', 'refine_s', 'quality_s',
+                 'mesh_s')
 
 
 def finalize_metrics(stats: dict) -> dict:
@@ -49,4 +54,10 @@ def score_run(out: Path, source: Path) -> dict:
         mm = mesh_metrics(mesh, ref, threshold=0.01)
         scores.update({k: mm[k] for k in MESH_KEYS})
         scores['depth_l1_m'] = depth_l1(mesh, ref)
+        intr = load_intrinsics(source)
+        if intr is not None:
+            from .mesh_metrics import cull_to_views
+            poses = gt[1][np.linspace(0, len(gt[1]) - 1, min(CULL_VIEWS, len(gt[1]))).round().astype(int)]
+            mc = mesh_metrics(mesh, cull_to_views(ref, poses, intr), threshold=0.01)
+            scores.update({k + '_culled': mc[k] for k in MESH_KEYS})
     return scores

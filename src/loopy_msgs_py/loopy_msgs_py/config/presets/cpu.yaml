@@ -6,6 +6,7 @@
     loop_lambda: 5.0
     mesh_voxel_m: 0.02
     mesh_every: 10
+    quality_every: 30
     refine_iters: 150
     preset: cpu
     map_every: 5
