@@ -92,7 +92,7 @@ def test_finalize_meshes_the_renders_and_the_saved_model_renders_the_same(tmp_pa
     s.save(tmp_path)
     state = load_file(str(tmp_path / 'model.safetensors'))
     cloud = NeuralPointCloud.from_state(state)
-    dec = Decoders(s.cfg.points.feature_dim).load(tmp_path / 'decoders.safetensors')
+    dec = Decoders(s.cfg.points.feature_dim, color_hidden=s.cfg.points.color_hidden).load(tmp_path / 'decoders.safetensors')
     again = render_views(cloud, dec, s.cfg, views[:1])[0]
     first = render_views(s.final, s.decoders, s.cfg, views[:1])[0]
     assert np.array_equal(again[1], first[1]) and np.allclose(again[0], first[0])

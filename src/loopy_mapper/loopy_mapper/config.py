@@ -23,6 +23,7 @@ class PointCloudConfig:
     add_pixels_uniform: int = 3000   # pixels proposed per mapping frame
     add_pixels_gradient: int = 1000
     feature_dim: int = 32
+    color_hidden: int = 128          # colour decoder width (the paper's decoder size, 0.5 MB with h)
     feature_init_std: float = 0.1
     knn: int = 8
     min_neighbors: int = 2
@@ -110,7 +111,7 @@ class SlamConfig:
         'quality_every': ('mapping', 'quality_every'), 'tracking_iters': ('tracking', 'iters'),
         'tracking_pixels': ('tracking', 'pixels'), 'tracking_pixel_sampling': ('tracking', 'pixel_sampling'),
         'tracking_gradient_pool': ('tracking', 'gradient_pool'), 'lambda_t': ('tracking', 'lambda_t'),
-        'dynamic_resolution': ('points', 'dynamic_resolution'),
+        'dynamic_resolution': ('points', 'dynamic_resolution'), 'color_hidden': ('points', 'color_hidden'),
         'tracking_init': ('tracking', 'init'), 'tracking_solver': ('tracking', 'solver'),
         'tracking_mode': ('tracking', 'mode'), 'odometry_method': ('tracking', 'odometry_method'),
         'odometry_depth_max': ('tracking', 'odometry_depth_max'), 'tracking_lr': ('tracking', 'lr_rot'),

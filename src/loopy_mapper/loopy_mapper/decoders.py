@@ -2,8 +2,9 @@
 
 h (geometry): occupancy logit from PE(x) and the interpolated geometry feature, 5 layers of width 32, a skip
 at layer 2, the feature injected at every layer (NICE-SLAM's fine-decoder layout). Pretrained, frozen in SLAM.
-g (colour): RGB from PE(x) and the interpolated colour feature, 5 layers of width 128, ReLU (as NICE-SLAM's
-decoders; Softplus cost 2.7x the time, docs/deviations.md), optimised during mapping. Both PEs stay
+g (colour): RGB from PE(x) and the interpolated colour feature, 5 layers of width 128 (the paper's decoder
+size; ``color_hidden``, 32 in the cpu preset, docs/deviations.md), ReLU (as NICE-SLAM's decoders; Softplus
+cost 2.7x the time), optimised during mapping. Both PEs stay
 learnable (paper Sec. 3.1). Parameters are stored as plain typed arrays
 (safetensors), never pickles.
 """
@@ -57,11 +58,11 @@ class FeatureMLP(nn.Module):
 
 
 class Decoders(nn.Module):
-    def __init__(self, feature_dim: int = 32, seed: int = 0):
+    def __init__(self, feature_dim: int = 32, seed: int = 0, color_hidden: int = 128):
         super().__init__()
         g = torch.Generator().manual_seed(seed)
         self.geometry = FeatureMLP(GaussianFourierFeatures(16, 1.0, g), feature_dim, 32, 5, 1, skips=(2,))
-        self.color = FeatureMLP(GaussianFourierFeatures(16, 1.0, g), feature_dim, 128, 5, 3, skips=(2,))
+        self.color = FeatureMLP(GaussianFourierFeatures(16, 1.0, g), feature_dim, color_hidden, 5, 3, skips=(2,))
 
     def occupancy_logit(self, x: torch.Tensor, f_geo: torch.Tensor) -> torch.Tensor:
         return self.geometry(x, f_geo).squeeze(-1)
@@ -109,8 +110,9 @@ class Decoders(nn.Module):
 PRETRAINED_GEOMETRY = Path(__file__).with_name('weights') / 'geometry_decoder.safetensors'
 
 
-def make_decoders(feature_dim: int = 32, seed: int = 0, device: str = 'cpu', pretrained: bool = True) -> Decoders:
-    dec = Decoders(feature_dim, seed)
+def make_decoders(feature_dim: int = 32, seed: int = 0, device: str = 'cpu', pretrained: bool = True,
+                  color_hidden: int = 128) -> Decoders:
+    dec = Decoders(feature_dim, seed, color_hidden)
     if pretrained:
         if not PRETRAINED_GEOMETRY.exists():
             raise FileNotFoundError(f'{PRETRAINED_GEOMETRY} missing: run loopy-pretrain-decoder')

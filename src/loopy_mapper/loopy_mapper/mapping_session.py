@@ -33,7 +33,8 @@ class MappingSession:
         self.cfg = cfg
         preload_optimizer_runtime()
         torch.manual_seed(cfg.seed)
-        self.decoders = make_decoders(cfg.points.feature_dim, cfg.seed, cfg.device)
+        self.decoders = make_decoders(cfg.points.feature_dim, cfg.seed, cfg.device,
+                                      color_hidden=cfg.points.color_hidden)
         self.submaps = SubmapSet(cfg, self.decoders)
         self.schedule = MappingSchedule(cfg.mapping.every, cfg.mapping.keyframe_every)
         self.frames = 0

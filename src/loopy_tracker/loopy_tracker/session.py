@@ -78,7 +78,7 @@ class TrackingSession:
         dim = self.cfg.points.feature_dim
         if cloud_state['f_geo'].shape[1] != dim:
             raise ValueError(f"model features are {cloud_state['f_geo'].shape[1]}-dimensional, the decoders take {dim}")
-        dec = Decoders(dim).load_arrays(decoder_arrays).to(self.cfg.device)
+        dec = Decoders(dim, color_hidden=self.cfg.points.color_hidden).load_arrays(decoder_arrays).to(self.cfg.device)
         dec.requires_grad_(False)
         return Model(NeuralPointCloud.from_state(cloud_state, self.cfg.device), dec, submap_id, stamp_ns)
 
