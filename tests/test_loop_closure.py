@@ -7,7 +7,7 @@ from loopy_loop_closer.place_recognition import PlaceRecognizer, orb_descriptors
 from loopy_loop_closer.pose_graph import SubmapPoseGraph
 from loopy_loop_closer.registration import Constraint, RegistrationConfig, prefilter, register
 from loopy_loop_closer.submap_surface import SubmapSurface
-from loopy_loop_closer.vocabulary import Vocabulary
+from loopy_loop_closer.vocabulary import DEFAULT_VOCABULARY, Vocabulary
 from loopy_msgs_py.synthetic.generate import SequenceSpec
 from loopy_msgs_py.synthetic.renderer import RoomRenderer
 from loopy_msgs_py.synthetic.room import build_room
@@ -85,6 +85,27 @@ def test_registration_recovers_a_known_drift_between_two_submap_surfaces(room):
     assert np.degrees(Rotation.from_matrix(err[:3, :3]).magnitude()) < 1.0
     assert np.all(np.linalg.eigvalsh(c.information) > 0)
     assert register(src, surface(rend, intr, []), 5, 1) is None          # nothing to register against
+
+
+def test_a_loop_whose_ransac_rotation_disagrees_with_the_estimate_skips_icp(room):
+    """The plausibility rule (deviation 20) is applied to RANSAC's result before ICP, its costly part: with
+    corrections that predict a 60 deg turn between the submaps, the registration is counted implausible
+    and no edge comes back; with corrections that agree, the same pair gives its edge."""
+    from loopy_loop_closer.session import LoopCloserSession, LoopClosureConfig, SubmapRecord
+    rend, P, intr = room
+    session = LoopCloserSession(LoopClosureConfig(), Vocabulary.load(DEFAULT_VOCABULARY))
+    drift = pose((0.12, -0.04, 0.08), (1.0, 4.0, -2.0))
+    for sid, cloud in ((5, surface(rend, intr, P[0:12:4])), (0, surface(rend, intr, P[4:16:4], drift))):
+        session.submaps[sid] = SubmapRecord(sid, np.eye(4), None, cloud)
+    session.corrections = {5: pose((0, 0, 0), (0.0, 0.0, 60.0))}
+    kind, c, _ = session._register(5, 0, 'loop')
+    assert kind == 'implausible' and c is None
+    session.corrections = {}
+    kind, c, _ = session._register(5, 0, 'loop')
+    assert kind == 'loop' and np.linalg.norm((np.linalg.inv(drift) @ c.transformation)[:3, 3]) < 0.02
+    session.pending.append(session.pool.submit(lambda: ('implausible', None, 0.0)))
+    session.poll(wait=True)
+    assert session.stats.loops_implausible == 1 and session.stats.loops_registered == 0
 
 
 def constraint(s, t, T, fitness=0.5, weight=1000.0):

@@ -58,26 +58,31 @@ class Surface:
         return Surface(cloud, down, fpfh)
 
 
-def register(source: Surface | o3d.geometry.PointCloud, target: Surface | o3d.geometry.PointCloud,
-             source_id: int, target_id: int, cfg: RegistrationConfig = RegistrationConfig(),
-             init: np.ndarray | None = None) -> Constraint | None:
-    """T mapping ``source`` onto ``target`` (both in their own submap frames), or None when degenerate."""
-    if not isinstance(source, Surface):
-        source = Surface.of(source, cfg.voxel) if len(source.points) >= cfg.min_correspondences else None
-    if not isinstance(target, Surface):
-        target = Surface.of(target, cfg.voxel) if len(target.points) >= cfg.min_correspondences else None
-    if source is None or target is None or min(len(source.cloud.points), len(target.cloud.points)) < \
-            cfg.min_correspondences:
+def registrable(surface: Surface | o3d.geometry.PointCloud, cfg: RegistrationConfig) -> Surface | None:
+    """A Surface with its features, or None when it has too few points to register."""
+    if not isinstance(surface, Surface):
+        surface = Surface.of(surface, cfg.voxel) if len(surface.points) >= cfg.min_correspondences else None
+    if surface is None or len(surface.cloud.points) < cfg.min_correspondences:
         return None
+    return surface
+
+
+def coarse_alignment(source: Surface, target: Surface, cfg: RegistrationConfig) -> np.ndarray:
+    """FPFH + RANSAC on the downsampled surfaces: T mapping ``source`` onto ``target``."""
     o3d.utility.random.seed(cfg.seed)
-    src_down, src_f, tgt_down, tgt_f = source.down, source.fpfh, target.down, target.fpfh
     coarse = REG.registration_ransac_based_on_feature_matching(
-        src_down, tgt_down, src_f, tgt_f, True, cfg.ransac_distance,
+        source.down, target.down, source.fpfh, target.fpfh, True, cfg.ransac_distance,
         REG.TransformationEstimationPointToPoint(False), 3,
         [REG.CorrespondenceCheckerBasedOnEdgeLength(cfg.edge_length),
          REG.CorrespondenceCheckerBasedOnDistance(cfg.ransac_distance)],
         REG.RANSACConvergenceCriteria(cfg.ransac_iterations, cfg.ransac_confidence))
-    start = coarse.transformation if coarse.fitness > 0 or init is None else init
+    return np.asarray(coarse.transformation)
+
+
+def refine_alignment(source: Surface, target: Surface, source_id: int, target_id: int, start: np.ndarray,
+                     cfg: RegistrationConfig) -> Constraint | None:
+    """Point-to-plane ICP on the full-resolution surfaces from ``start``, and the edge's information matrix;
+    None when the result is degenerate (too little overlap)."""
     source, target = source.cloud, target.cloud
     fine = REG.registration_icp(source, target, cfg.icp_distance, start, REG.TransformationEstimationPointToPlane(),
                                 REG.ICPConvergenceCriteria(max_iteration=cfg.icp_iterations))
@@ -90,6 +95,15 @@ def register(source: Surface | o3d.geometry.PointCloud, target: Surface | o3d.ge
     if not np.all(np.isfinite(info)) or np.linalg.matrix_rank(info) < 6:
         return None
     return Constraint(source_id, target_id, T, np.asarray(info), fitness, float(fine.inlier_rmse))
+
+
+def register(source: Surface | o3d.geometry.PointCloud, target: Surface | o3d.geometry.PointCloud,
+             source_id: int, target_id: int, cfg: RegistrationConfig = RegistrationConfig()) -> Constraint | None:
+    """T mapping ``source`` onto ``target`` (both in their own submap frames), or None when degenerate."""
+    source, target = registrable(source, cfg), registrable(target, cfg)
+    if source is None or target is None:
+        return None
+    return refine_alignment(source, target, source_id, target_id, coarse_alignment(source, target, cfg), cfg)
 
 
 def prefilter(loops: list[Constraint], sigma_min: float, f_min: float) -> list[Constraint]:

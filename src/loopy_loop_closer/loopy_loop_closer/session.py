@@ -23,10 +23,13 @@ from loopy_msgs_py.rotation import rotation_angle_deg
 
 from .place_recognition import PlaceRecognizer
 from .pose_graph import PGOResult, SubmapPoseGraph
-from .registration import Constraint, RegistrationConfig, Surface, prefilter, register
+from .registration import (Constraint, RegistrationConfig, Surface, coarse_alignment, prefilter, refine_alignment,
+                           registrable)
 from .submap_surface import SubmapSurface
 from .vocabulary import Vocabulary
 
+
+COARSE_ROTATION_MARGIN_DEG = 10.0   # how far ICP might still turn a RANSAC result (it moves a few degrees)
 
 @dataclass
 class LoopClosureConfig:
@@ -84,7 +87,7 @@ class SubmapRecord:
 class Stats:
     loops_detected: int = 0                    # BoW candidates that passed s_min and the gap
     loops_registered: int = 0                  # candidates whose registration was not degenerate
-    loops_implausible: int = 0                 # registered, but rotated beyond max_rotation_deg
+    loops_implausible: int = 0                 # rotated beyond max_rotation_deg (by RANSAC already, or after ICP)
     loops_accepted: int = 0                    # loop edges kept by the prefilter and the line process
     pgo_runs: int = 0
     registration_s: list = field(default_factory=list)
@@ -152,8 +155,19 @@ class LoopCloserSession:
         return rec.features
 
     def _register(self, source: int, target: int, kind: str):
+        """One edge. A loop whose RANSAC rotation already disagrees with the current estimate by more than
+        max_rotation_deg + COARSE_ROTATION_MARGIN_DEG skips ICP (most of the cost): ICP refines locally and
+        would not bring it back, and poll() would reject it as implausible anyway."""
         t0 = time.monotonic()
-        c = register(self._surface(source), self._surface(target), source, target, self.cfg.registration)
+        cfg = self.cfg.registration
+        src, tgt = registrable(self._surface(source), cfg), registrable(self._surface(target), cfg)
+        c = None
+        if src is not None and tgt is not None:
+            start = coarse_alignment(src, tgt, cfg)
+            if kind == 'loop' and self.rotation_disagreement(source, target, start) > \
+                    self.cfg.max_rotation_deg + COARSE_ROTATION_MARGIN_DEG:
+                return 'implausible', None, time.monotonic() - t0
+            c = refine_alignment(src, tgt, source, target, start, cfg)
         return kind, c, time.monotonic() - t0
 
     # --- results -----------------------------------------------------------------------------------------
@@ -164,11 +178,14 @@ class LoopCloserSession:
             self.pending.remove(f)
             kind, c, seconds = f.result()
             self.stats.registration_s.append(seconds)
+            if kind == 'implausible':
+                self.stats.loops_implausible += 1
+                continue
             if c is None:
                 continue
             if kind == 'odometry':
                 self.graph.add_odometry(c)
-            elif self.rotation_disagreement(c) > self.cfg.max_rotation_deg:
+            elif self.rotation_disagreement(c.source, c.target, c.transformation) > self.cfg.max_rotation_deg:
                 self.stats.loops_implausible += 1
                 continue
             else:
@@ -181,11 +198,12 @@ class LoopCloserSession:
         self.dirty = False
         return self.optimize()
 
-    def rotation_disagreement(self, c: Constraint) -> float:
-        """Degrees between the registered T_st and the one the current corrections predict, C_t^-1 C_s."""
+    def rotation_disagreement(self, source: int, target: int, T_st: np.ndarray) -> float:
+        """Degrees between a registered T_st and the one the current corrections predict, C_t^-1 C_s."""
         eye = np.eye(4)
-        predicted = np.linalg.inv(self.corrections.get(c.target, eye)) @ self.corrections.get(c.source, eye)
-        R = predicted[:3, :3].T @ c.transformation[:3, :3]
+        corrections = self.corrections                 # one read: the main thread may swap it meanwhile
+        predicted = np.linalg.inv(corrections.get(target, eye)) @ corrections.get(source, eye)
+        R = predicted[:3, :3].T @ T_st[:3, :3]
         return rotation_angle_deg(R)
 
     def optimize(self) -> dict[int, np.ndarray]:

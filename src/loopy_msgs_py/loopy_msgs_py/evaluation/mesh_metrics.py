@@ -83,8 +83,8 @@ def cull_to_views(mesh: o3d.geometry.TriangleMesh, poses: np.ndarray, intr: Intr
     own ray cast at that view, plus ``tolerance``)."""
     fine = split_long_edges(mesh, max_edge)
     v, t = np.asarray(fine.vertices), np.asarray(fine.triangles)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(fine))
+    scene = o3d.t.geometry.RaycastingScene()                 # the same surface, in its few original triangles
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
     seen = np.zeros(len(v), bool)
     for T in poses:
         depth = render_depth(scene, T, intr)
