@@ -15,7 +15,7 @@ import torch
 from .config import SlamConfig
 from .decoders import Decoders
 from .frame import PreparedFrame, sample_pixels
-from .neural_point_cloud import NeuralPointCloud, inverse_square_weights
+from .neural_point_cloud import NeuralPointCloud, inverse_square_weights, weighted_rows
 from .rendering import decode_and_composite, sample_depths
 
 
@@ -131,7 +131,7 @@ class RayPool:
 
     def features(self, feats: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         """Interpolated ``feats`` at the flat pool samples q, (len(q), C)."""
-        return (self.weights[q][..., None] * feats[self.local[q]]).sum(1)
+        return weighted_rows(feats, self.local[q], self.weights[q])
 
 
 def preload_optimizer_runtime() -> threading.Thread:
