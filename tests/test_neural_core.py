@@ -8,7 +8,7 @@ from loopy_mapper.config import load_preset
 from loopy_mapper.decoders import Decoders, make_decoders
 from loopy_mapper.frame import prepare_frame, r_add_from_gradient, sample_pixels
 from loopy_mapper.mapping import Mapper, world_rays
-from loopy_mapper.neural_point_cloud import NeuralPointCloud
+from loopy_mapper.neural_point_cloud import NeuralPointCloud, weighted_rows
 from loopy_mapper.rendering import render_rays
 from loopy_msgs_py.synthetic.generate import SequenceSpec
 from loopy_msgs_py.synthetic.renderer import RoomRenderer
@@ -140,6 +140,20 @@ def test_gradients_reach_features_and_encodings_not_frozen_decoder(scene, mapped
     frozen = m.decoders.mlp_parameters('geometry')
     assert frozen and all(not p.requires_grad and p.grad is None for p in frozen)
     assert all(p.requires_grad for p in m.decoders.mlp_parameters('color'))
+
+
+def test_weighted_rows_is_the_weighted_sum_of_gathered_rows_and_its_gradients():
+    g = torch.Generator().manual_seed(0)
+    feats = torch.randn(50, 8, generator=g, requires_grad=True)
+    index = torch.randint(0, 50, (200, 6), generator=g)
+    weights = torch.rand(200, 6, generator=g, requires_grad=True)
+    out = weighted_rows(feats, index, weights)
+    ref = (weights[..., None] * feats[index]).sum(1)
+    assert torch.allclose(out, ref, atol=1e-6)
+    upstream = torch.randn(200, 8, generator=g)
+    got = torch.autograd.grad(out, (feats, weights), upstream)
+    want = torch.autograd.grad(ref, (feats, weights), upstream)
+    assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(got, want))
 
 
 def test_rays_without_neighbours_are_excluded():
