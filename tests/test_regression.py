@@ -76,7 +76,7 @@ def check_end_of_capture(out, m, expected=EXPECTED):
     assert m['held_back_views'] > 0 and m['psnr_db_mapped'] > 0
     assert m['model_bytes'] > 0 and 0 < m['ssim'] <= 1
     assert m['f1_1cm'] >= expected['f1_1cm'] - expected['f1_tolerance']
-    assert m['f1_1cm_culled'] >= expected['f1_1cm_culled'] - expected['f1_tolerance']
+    assert m['f1_1cm_culled'] >= expected['f1_1cm_culled'] - expected['f1_culled_tolerance']
     assert m['f1_1cm_culled'] > m['f1_1cm']                              # the unseen GT surfaces are culled
     assert m['depth_l1_m'] <= expected['depth_l1_m'] + expected['depth_l1_tolerance_m']
 
