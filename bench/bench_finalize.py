@@ -1,6 +1,7 @@
 """End-of-capture timings on CPU: feature fusion, refinement, renders and meshing.
 
 Run: .venv/bin/python bench/bench_finalize.py [--bag bags/synthetic_room_loop] [--frames 60] [--preset cpu]
+     [--set key=value ...]
 Maps the first frames of the bag with their ground-truth poses (timing only: the SLAM never does this),
 starting a submap whenever the camera moved 0.3 m or 20 deg, then runs MappingSession.finalize and prints
 its figures (points before / after fusion, PSNR before / after refinement, seconds per stage).
@@ -25,11 +26,12 @@ def main() -> None:
     ap.add_argument('--frames', type=int, default=60)
     ap.add_argument('--preset', default='cpu')
     ap.add_argument('--threads', type=int, default=2)
+    ap.add_argument('--set', nargs='*', default=[], metavar='KEY=VALUE', help='preset overrides, e.g. refine_iters=600')
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     frames, _ = read_bag_frames(a.bag)
     _, gt = read_ground_truth(a.bag)
-    session = MappingSession(load_preset(a.preset))
+    session = MappingSession(load_preset(a.preset, dict(kv.split('=', 1) for kv in a.set)))
     keyframe = None
     t0 = time.monotonic()
     for k, f in enumerate(list(frames)[:a.frames]):
