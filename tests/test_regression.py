@@ -33,8 +33,10 @@ def run_graph(tmp_path_factory, name, *extra):
 
 def run_offline(tmp_path_factory, name, *extra):
     out = tmp_path_factory.mktemp(name) / 'run'
+    # one thread, as the graph pins its tracker (deviation 24): Open3D's parallel sums would not repeat, and on
+    # 2 threads two runs gave ATE 2.88 and 4.02 cm; on one, two runs agree to the bit (2.49 cm, as the graph)
     run_exe('loopy-offline', str(BUNDLED_BAG), '--preset', 'cpu', '--out', str(out), '--deterministic',
-            '--render-every', '0', '--device', 'cpu', *extra, timeout=2400)
+            '--render-every', '0', '--device', 'cpu', '--threads', '1', *extra, timeout=2400)
     return out, json.loads((out / 'metrics.json').read_text())
 
 
@@ -76,7 +78,7 @@ def check_end_of_capture(out, m, expected=EXPECTED):
     assert m['held_back_views'] > 0 and m['psnr_db_mapped'] > 0
     assert m['model_bytes'] > 0 and 0 < m['ssim'] <= 1
     assert m['f1_1cm'] >= expected['f1_1cm'] - expected['f1_tolerance']
-    assert m['f1_1cm_culled'] >= expected['f1_1cm_culled'] - expected['f1_culled_tolerance']
+    assert m['f1_1cm_culled'] >= expected['f1_1cm_culled'] - expected['f1_tolerance']
     assert m['f1_1cm_culled'] > m['f1_1cm']                              # the unseen GT surfaces are culled
     assert m['depth_l1_m'] <= expected['depth_l1_m'] + expected['depth_l1_tolerance_m']
 
