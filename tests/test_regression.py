@@ -104,7 +104,7 @@ def test_first_100_frames_through_both_drivers(tmp_path_factory):
     process as the nodes) write the same trajectory, within 1 mm per pose, and the same metrics keys."""
     n, flags = 100, ('--no-loop-closure', '--no-finalize')
     dds, m_dds = run_graph(tmp_path_factory, 'first100_dds', *flags, '--duration', f'{(n - 0.5) / 30:.3f}')
-    off, m_off = run_offline(tmp_path_factory, 'first100_offline', *flags, '--max-frames', str(n), '--threads', '1')
+    off, m_off = run_offline(tmp_path_factory, 'first100_offline', *flags, '--max-frames', str(n))
     (s_dds, p_dds), (s_off, p_off) = read_tum_trajectory(dds / 'trajectory.txt'), read_tum_trajectory(off / 'trajectory.txt')
     assert len(s_dds) == len(s_off) == n and np.allclose(s_dds, s_off, atol=1e-6)
     gap = np.linalg.norm(p_dds[:, :3, 3] - p_off[:, :3, 3], axis=1)
