@@ -81,12 +81,7 @@ def visible_points(cloud: NeuralPointCloud, frame: PreparedFrame, T_wc: np.ndarr
     T_cw = np.linalg.inv(T_wc)
     pc = cloud.positions @ T_cw[:3, :3].T + T_cw[:3, 3]
     z = pc[:, 2]
-    ok = z > 1e-3
-    u = np.full(len(z), -1, np.int64)
-    v = np.full(len(z), -1, np.int64)
-    u[ok] = np.round(intr.fx * pc[ok, 0] / z[ok] + intr.cx).astype(np.int64)
-    v[ok] = np.round(intr.fy * pc[ok, 1] / z[ok] + intr.cy).astype(np.int64)
-    ok &= (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+    u, v, ok = intr.pixels(pc)
     depth = frame.depth.cpu().numpy().reshape(intr.height, intr.width)
     d = np.zeros(len(z), np.float32)
     d[ok] = depth[v[ok], u[ok]]

@@ -27,6 +27,16 @@ class Intrinsics:
         u, v = np.meshgrid(np.arange(self.width, dtype=dtype), np.arange(self.height, dtype=dtype))
         return np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u)], axis=-1)
 
+    def pixels(self, pc: np.ndarray, z_min: float = 1e-3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest pixel (u, v) of camera-frame points pc (N, 3), and whether it lies in the image with the
+        point in front of the camera (z > z_min)."""
+        z = pc[:, 2]
+        front = z > z_min
+        zs = np.where(front, z, 1.0)
+        u = np.round(self.fx * pc[:, 0] / zs + self.cx).astype(np.int64)
+        v = np.round(self.fy * pc[:, 1] / zs + self.cy).astype(np.int64)
+        return u, v, front & (u >= 0) & (u < self.width) & (v >= 0) & (v < self.height)
+
     def to_dict(self) -> dict:
         return {'width': self.width, 'height': self.height, 'fx': self.fx, 'fy': self.fy,
                 'cx': self.cx, 'cy': self.cy, 'distortion': list(self.distortion),

@@ -205,6 +205,7 @@ def read_bag_frames(path: str | Path) -> tuple[list[Frame], Intrinsics | None]:
                             poses.get(key)))
     return frames, intr
 
+
 def read_intrinsics(path: str | Path) -> Intrinsics | None:
     """The colour camera's intrinsics from the bag's first camera_info (None when it has none)."""
     for m in iter_bag(path, {topics.COLOR_INFO}):

@@ -72,8 +72,7 @@ def split_long_edges(mesh: o3d.geometry.TriangleMesh, max_edge: float) -> o3d.ge
         m = np.arange(len(v), len(v) + len(ts))
         v = np.vstack([v, 0.5 * (v[a] + v[b])])
         t = np.vstack([t[~split], np.stack([a, m, c], 1), np.stack([m, b, c], 1)])
-    out = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(t))
-    return out
+    return o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(t))
 
 
 def cull_to_views(mesh: o3d.geometry.TriangleMesh, poses: np.ndarray, intr: Intrinsics, max_edge: float = 0.05,
@@ -90,10 +89,8 @@ def cull_to_views(mesh: o3d.geometry.TriangleMesh, poses: np.ndarray, intr: Intr
         depth = render_depth(scene, T, intr)
         pc = (v - T[:3, 3]) @ T[:3, :3]
         z = pc[:, 2]
-        front = (z > 1e-3) & (z < depth_max)
-        u = np.round(intr.fx * pc[:, 0] / np.where(front, z, 1) + intr.cx).astype(np.int64)
-        r = np.round(intr.fy * pc[:, 1] / np.where(front, z, 1) + intr.cy).astype(np.int64)
-        inside = front & (u >= 0) & (u < intr.width) & (r >= 0) & (r < intr.height)
+        u, r, inside = intr.pixels(pc)
+        inside &= z < depth_max
         d = depth[r[inside], u[inside]]
         seen[np.flatnonzero(inside)[(d > 0) & (z[inside] <= d + tolerance)]] = True
     keep = seen[t].all(1)
