@@ -27,4 +27,6 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   .venv/bin/python -m pip check
   echo "$want" > "$stamp"
 fi
+# tf2_msgs (for /tf) has no wheel: build it with rosidl unless one is importable already.
+bash scripts/build_tf2_msgs.sh "$root/.venv"
 echo "loopy: environment ready in $root/.venv"

@@ -13,6 +13,8 @@ REPO = Path(__file__).resolve().parents[1]
 BUNDLED_BAG = REPO / 'bags' / 'synthetic_room_loop'
 VENV_BIN = Path(sys.executable).parent
 _domains = itertools.count()
+# the product uses the user's discovery range; tests keep their graphs on this host
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 LIVE_PROCESSES: list = []        # node processes tests started (test_dds_processes.start)
 
 

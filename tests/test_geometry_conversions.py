@@ -41,9 +41,15 @@ def test_pose_stamped_and_odometry_round_trip():
     msg = ps.matrix_to_pose_stamped(T, stamp)
     assert msg.header.frame_id == 'map' and ps.stamp_to_ns(msg.header.stamp) == 1700000000123456000
     np.testing.assert_allclose(ps.pose_stamped_to_matrix(msg), T, atol=1e-12)
-    odo = ps.matrix_to_odometry(T, stamp)
-    assert odo.child_frame_id == 'camera_color_optical_frame'
+    cov = np.diag(np.arange(1.0, 7.0))
+    odo = ps.matrix_to_odometry(T, stamp, covariance=cov, linear=[1.0, 2.0, 3.0], angular=[0.1, 0.2, 0.3])
+    assert (odo.header.frame_id, odo.child_frame_id) == ('odom', 'base_link')     # REP-105
     np.testing.assert_allclose(ps.odometry_to_matrix(odo), T, atol=1e-12)
+    np.testing.assert_allclose(np.reshape(odo.pose.covariance, (6, 6)), cov)
+    assert (odo.twist.twist.linear.y, odo.twist.twist.angular.z) == (2.0, 0.3)
+    tf = ps.matrix_to_transform(T, stamp, 'map', 'odom')
+    assert (tf.header.frame_id, tf.child_frame_id) == ('map', 'odom')
+    np.testing.assert_allclose(ps.transform_to_matrix(tf), T, atol=1e-12)
 
 
 def test_path_round_trip():

@@ -10,6 +10,8 @@ from conftest import BUNDLED_BAG, recorded_submap_ids, run_exe
 from loopy_msgs_py import topics
 from loopy_msgs_py.bags.bag_io import bag_topics, iter_bag
 from loopy_msgs_py.conversions.model import msg_to_cloud_state, multiarray_to_tensors
+from loopy_msgs_py.conversions.pose import odometry_to_matrix, pose_stamped_to_matrix, stamp_to_ns, transform_to_matrix
+from loopy_msgs_py.frames import OPTICAL_IN_BASE
 from loopy_msgs_py.evaluation.trajectory_metrics import read_tum_trajectory
 
 
@@ -29,7 +31,9 @@ def test_graph_on_the_first_second_of_the_bundled_bag(tmp_path, ros_env):
         assert rec[topic][1] == n, topic
     mapped = rec[topics.ACTIVE_SUBMAP_MODEL][1]
     assert mapped >= n // 5 and rec[topics.ACTIVE_SUBMAP_DECODERS][1] == mapped
-    assert rec[topics.MAP_CLOUD][1] == mapped and rec[topics.SUBMAP_CLOUDS][1] == mapped
+    # one map cloud per mapped frame, and one more per loop-closure correction that moved the map
+    corrections = rec.get(topics.CORRECTIONS, (None, 0))[1]
+    assert mapped <= rec[topics.MAP_CLOUD][1] <= mapped + corrections and rec[topics.SUBMAP_CLOUDS][1] == mapped
     assert rec[topics.KEYFRAMES][1] == m['submaps'] == len(recorded_submap_ids(out / 'output.mcap')) >= 1
     assert rec[topics.PATH][0] == 'nav_msgs/msg/Path'
     # the model as it went over the wire decodes into points and decoder tensors
@@ -38,9 +42,10 @@ def test_graph_on_the_first_second_of_the_bundled_bag(tmp_path, ros_env):
     stamp, frame_id, tensors = multiarray_to_tensors([x for x in last if x.topic == topics.ACTIVE_SUBMAP_DECODERS][-1].decode())
     assert len(cloud['positions']) > 1000 and cloud['f_geo'].shape[1] == 32
     assert frame_id.startswith('submap_') and any(k.startswith('color.') for k in tensors)
+    check_tf_composes_to_the_pose(out / 'output.mcap', n, m['submaps'])
     # what a user takes home: trajectory, map, the nodes' own saves
     stamps, poses = read_tum_trajectory(out / 'trajectory.txt')
-    assert len(stamps) == n and np.allclose(poses[0], np.eye(4), atol=1e-6)
+    assert len(stamps) == n and np.allclose(poses[0], OPTICAL_IN_BASE, atol=1e-6)   # z-up map, base at the origin
     assert m['ate_rmse_m'] < 0.05
     assert len(o3d.io.read_point_cloud(str(out / 'map.ply')).points) > 1000
     saved = json.loads((out / 'mapper' / 'submaps.json').read_text())
@@ -55,6 +60,31 @@ def test_graph_on_the_first_second_of_the_bundled_bag(tmp_path, ros_env):
     triangles = len(o3d.io.read_triangle_mesh(str(out / 'mesh.ply')).triangles)
     assert len(meshes) == 1 and meshes[0].header.frame_id == topics.MAP_FRAME
     assert triangles > 0 and len(meshes[0].points) == len(meshes[0].colors) == 3 * triangles
+
+
+def check_tf_composes_to_the_pose(bag, n: int, submaps: int) -> None:
+    """/tf and /tf_static as the recorder (another process) received them: map -> odom -> base_link ->
+    camera composes to /loopy/pose at every frame, /loopy/odometry is the odom -> base_link edge, and every
+    submap has a map -> submap_<id> frame."""
+    tf: dict = {}
+    for msg in iter_bag(bag, {'/tf', '/tf_static'}):
+        for t in msg.decode().transforms:
+            tf.setdefault((t.header.frame_id, t.child_frame_id), {})[stamp_to_ns(t.header.stamp)] = transform_to_matrix(t)
+    (T_bc,) = tf[('base_link', 'camera_color_optical_frame')].values()
+    np.testing.assert_allclose(T_bc, OPTICAL_IN_BASE, atol=1e-9)
+    pose = {stamp_to_ns(x.decode().header.stamp): pose_stamped_to_matrix(x.decode()) for x in iter_bag(bag, {topics.POSE})}
+    odom = {stamp_to_ns(x.decode().header.stamp): x.decode() for x in iter_bag(bag, {topics.ODOMETRY})}
+    assert len(pose) == len(tf[('map', 'odom')]) == len(odom) == n
+    for stamp, T in pose.items():
+        T_ob = tf[('odom', 'base_link')][stamp]
+        np.testing.assert_allclose(tf[('map', 'odom')][stamp] @ T_ob @ T_bc, T, atol=1e-6)
+        np.testing.assert_allclose(odometry_to_matrix(odom[stamp]), T_ob, atol=1e-9)
+        assert odom[stamp].header.frame_id == 'odom' and odom[stamp].child_frame_id == 'base_link'
+    np.testing.assert_allclose(tf[('odom', 'base_link')][min(pose)], np.eye(4), atol=1e-9)
+    later = [odom[s] for s in sorted(odom)[1:]]
+    assert all(np.diag(np.reshape(o.pose.covariance, (6, 6))).min() > 0 for o in later)
+    assert any(abs(o.twist.twist.linear.x) + abs(o.twist.twist.linear.y) > 1e-4 for o in later)
+    assert {c for p, c in tf if p == 'map'} == {'odom'} | {f'submap_{i}' for i in range(submaps)}
 
 
 def test_loop_closer_killed_mid_run_is_restarted_and_resumes(tmp_path, ros_env):

@@ -1,5 +1,6 @@
 """The workspace builds with colcon and its installed executables run from install/<pkg>/lib/<pkg>/."""
 import shutil
+from pathlib import Path
 import subprocess
 import xml.etree.ElementTree as ET
 
@@ -41,3 +42,18 @@ def test_colcon_build_and_run_installed_executable(tmp_path, ros_env, small_bag)
     assert r.returncode == 0, r.stdout + r.stderr
     assert str(ws / 'install' / 'loopy_msgs_py') in r.stdout.splitlines()[0]   # the installed copy, not src
     assert 'finished: 7 frames published' in r.stdout + r.stderr
+
+
+def test_tf2_msgs_built_by_setup_is_the_upstream_type():
+    """scripts/build_tf2_msgs.sh generates tf2_msgs from the Jazzy definitions: the type hash real tf2 nodes
+    announce for /tf must be ours, or DDS would not match them."""
+    import json
+    from ament_index_python.packages import get_package_share_directory
+    from tf2_msgs.msg import TFMessage
+    from geometry_msgs.msg import TransformStamped
+    from rclpy.serialization import deserialize_message, serialize_message
+    desc = json.loads((Path(get_package_share_directory('tf2_msgs')) / 'msg' / 'TFMessage.json').read_text())
+    (ours,) = [h['hash_string'] for h in desc['type_hashes'] if h['type_name'] == 'tf2_msgs/msg/TFMessage']
+    assert ours == 'RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087'
+    msg = TFMessage(transforms=[TransformStamped(child_frame_id='base_link')])
+    assert deserialize_message(serialize_message(msg), TFMessage).transforms[0].child_frame_id == 'base_link'

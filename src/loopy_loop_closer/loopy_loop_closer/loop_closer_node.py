@@ -52,10 +52,10 @@ class LoopCloserNode(Node):
         self.images: dict[int, tuple] = {}
         self.poses: dict[int, tuple[int, np.ndarray]] = {}
         latched = topics.latched_qos()
-        self.corr_pub = self.create_publisher(PoseArray, topics.CORRECTIONS, latched)
-        self.marker_pub = self.create_publisher(MarkerArray, topics.LOOP_MARKERS, latched)
-        self.status_pub = self.create_publisher(DiagnosticArray, topics.LOOP_STATUS, latched)
-        self.create_subscription(PoseStamped, topics.TRACKED_FRAMES, self._on_pose, topics.stream_qos())
+        self.corr_pub = self.create_publisher(PoseArray, topics.relative(topics.CORRECTIONS), latched)
+        self.marker_pub = self.create_publisher(MarkerArray, topics.relative(topics.LOOP_MARKERS), latched)
+        self.status_pub = self.create_publisher(DiagnosticArray, topics.relative(topics.LOOP_STATUS), latched)
+        self.create_subscription(PoseStamped, topics.relative(topics.TRACKED_FRAMES), self._on_pose, topics.stream_qos())
         self.input = RGBDInput(self, self._on_frame)
         reject_unknown_parameters(self, LoopClosureConfig.keys())
         NodeDiagnostics(self, 'loop closure', lambda: (OK, 'running', self.session.status()))

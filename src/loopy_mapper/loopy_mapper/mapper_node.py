@@ -64,13 +64,13 @@ class MapperNode(Node):
         self.t_map = 0.0
         self.pending_corrections: dict | None = None
         latched = topics.latched_qos()
-        self.model_pub = self.create_publisher(PointCloud2, topics.ACTIVE_SUBMAP_MODEL, latched)
-        self.dec_pub = self.create_publisher(Float32MultiArray, topics.ACTIVE_SUBMAP_DECODERS, latched)
-        self.submap_pub = self.create_publisher(PointCloud2, topics.SUBMAP_CLOUDS, latched)
-        self.map_pub = self.create_publisher(PointCloud2, topics.MAP_CLOUD, latched)
-        self.mesh_pub = self.create_publisher(Marker, topics.MESH, latched)
-        self.create_subscription(PoseStamped, topics.TRACKED_FRAMES, self._on_pose, topics.stream_qos())
-        self.create_subscription(PoseArray, topics.CORRECTIONS, self._on_corrections, latched)
+        self.model_pub = self.create_publisher(PointCloud2, topics.relative(topics.ACTIVE_SUBMAP_MODEL), latched)
+        self.dec_pub = self.create_publisher(Float32MultiArray, topics.relative(topics.ACTIVE_SUBMAP_DECODERS), latched)
+        self.submap_pub = self.create_publisher(PointCloud2, topics.relative(topics.SUBMAP_CLOUDS), latched)
+        self.map_pub = self.create_publisher(PointCloud2, topics.relative(topics.MAP_CLOUD), latched)
+        self.mesh_pub = self.create_publisher(Marker, topics.relative(topics.MESH), latched)
+        self.create_subscription(PoseStamped, topics.relative(topics.TRACKED_FRAMES), self._on_pose, topics.stream_qos())
+        self.create_subscription(PoseArray, topics.relative(topics.CORRECTIONS), self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame, hold=self.max_pending)
         reject_unknown_parameters(self, SlamConfig.keys())
         NodeDiagnostics(self, 'mapping', self._health)
@@ -182,7 +182,8 @@ class MapperNode(Node):
             self._save(Path(self.save_dir))
             self.session.write_finalize(Path(self.save_dir), stats, renders, views)
         self.get_logger().info(f'finalize: {stats["points_before_fusion"]} -> {stats["points_after_fusion"]} points, '
-                               f'PSNR {stats["psnr_db_before_refinement"]:.2f} -> {stats["psnr_db"]:.2f} dB, '
+                               f'held-back PSNR {stats["psnr_db_before_refinement"]:.2f} -> '
+                               f'{stats.get("psnr_db", float("nan")):.2f} dB ({stats["held_back_views"]} views), '
                                f'mesh {stats["mesh_vertices"]} vertices')
         response.success, response.message = True, json.dumps(stats)
         return response

@@ -42,6 +42,7 @@ class MappingSession:
         self._colors: dict[int, np.ndarray] = {}      # colours of completed submaps (they no longer change)
         self.stored: list[StoredFrame] = []            # mesh views, global keyframes and held-back frames
         self.keyframe_indices: set[int] = set()
+        self._held_window = -1                         # the last quality window a frame was held back in
         self.final: NeuralPointCloud | None = None     # the fused, refined global cloud after finalize()
 
     def add_frame(self, stamp_ns: int, rgb: np.ndarray, depth: np.ndarray, intr: Intrinsics, T_local: np.ndarray,
@@ -52,7 +53,7 @@ class MappingSession:
         if self.submaps.active is None:
             new_submap = True                      # the first frame always starts submap 0
         mapping = self.schedule.step(new_submap)
-        held_back = not mapping and self.is_held_back(index)
+        held_back = self.is_held_back(index, mapping)
         if new_submap or index % self.cfg.mapping.mesh_every == 0 or held_back:
             sid = self.submaps.active.id + 1 if new_submap and self.submaps.active else \
                 (self.submaps.active.id if self.submaps.active else 0)
@@ -79,10 +80,15 @@ class MappingSession:
         info.update(submap=active.id, inherited=len(active.inherited), iters=iters)
         return info
 
-    def is_held_back(self, index: int) -> bool:
-        """One frame per quality_every frames, midway between the mapped quality views (if it is not mapped)."""
+    def is_held_back(self, index: int, mapping: bool) -> bool:
+        """One unmapped frame per quality_every frames: the first at or after the middle between the mapped
+        quality views (a global keyframe there is mapped, and the frame after it stands in)."""
         q = max(self.cfg.mapping.quality_every, 2)
-        return index % q == min(q // 2 + 1, q - 1)
+        window = index // q
+        if mapping or index % q < min(q // 2 + 1, q - 1) or window == self._held_window:
+            return False
+        self._held_window = window
+        return True
 
     def map_pose(self, f: StoredFrame) -> np.ndarray:
         return self.submaps.submaps[f.submap_id].correction @ f.T_local

@@ -113,7 +113,7 @@ def run(a) -> int:
         (out / stale).unlink(missing_ok=True)
     log_dir = out / 'logs'
     log_dir.mkdir(exist_ok=True)
-    domain = a.domain_id if a.domain_id is not None else int(os.environ.get('ROS_DOMAIN_ID', os.getpid() % 100 + 1))
+    domain = a.domain_id if a.domain_id is not None else int(os.environ.get('ROS_DOMAIN_ID', 0))
     env = ros_environment(domain, log_dir / 'ros')
     try:
         preset = preset_file(a.preset)
@@ -297,7 +297,7 @@ def main(argv=None) -> int:
     r.add_argument('--tracking', choices=('neural', 'odometry'), default=None,
                    help="tracker_node's tracking_mode: the motion prior refined by the solver, or the prior alone "
                         '(default: the preset\'s)')
-    r.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or by pid)')
+    r.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or 0)')
     r.add_argument('--no-finalize', action='store_true', help='skip fusion, refinement and the mesh at the end')
     r.add_argument('--finalize-timeout', type=float, default=1800.0, help='seconds the mapper may take to finalize')
     r.add_argument('--max-respawns', type=int, default=3, help='restarts allowed for the loop closer')

@@ -1,7 +1,10 @@
 """The one place that sets a Loopy process's DDS environment.
 
 Every node, the launcher and every test derive their environment from here so that the Fast DDS
-profile (large shared-memory segment), the domain id and the log folder are never forgotten.
+profile (large shared-memory segment), the domain id and the log folder are never forgotten. The domain and
+the discovery range are the user's (ROS_DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE), so RViz or another host
+on the same domain sees the graph; isolating runs from each other is the tests' business (conftest).
+The profile only reaches Loopy's own processes, through their environment.
 """
 from __future__ import annotations
 
@@ -31,7 +34,6 @@ def ros_environment(domain_id: int | None = None, log_dir: str | os.PathLike | N
     env['FASTRTPS_DEFAULT_PROFILES_FILE'] = profile
     env['FASTDDS_DEFAULT_PROFILES_FILE'] = profile
     env.setdefault('RMW_IMPLEMENTATION', RMW_IMPLEMENTATION)
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if domain_id is not None:
         if not 0 <= int(domain_id) <= 101:
             raise ValueError(f'ROS_DOMAIN_ID must be in 0..101, got {domain_id}')

@@ -36,9 +36,9 @@ class RGBDInput:
         if transport not in TRANSPORTS:
             raise ValueError(f"image_transport must be one of {sorted(TRANSPORTS)}, got {transport!r}")
         msg_type, color_suffix, depth_suffix = TRANSPORTS[transport]
-        color = declare(node, 'color_topic', topics.COLOR_IMAGE) + color_suffix
-        depth = declare(node, 'depth_topic', topics.DEPTH_IMAGE) + depth_suffix
-        info = declare(node, 'camera_info_topic', topics.COLOR_INFO)
+        color = declare(node, 'color_topic', topics.relative(topics.COLOR_IMAGE)) + color_suffix
+        depth = declare(node, 'depth_topic', topics.relative(topics.DEPTH_IMAGE)) + depth_suffix
+        info = declare(node, 'camera_info_topic', topics.relative(topics.COLOR_INFO))
         qos = topics.qos_by_name(declare(node, 'input_qos', 'sensor'))
         slop = float(declare(node, 'sync_slop', 0.02))
         self.node, self.callback = node, callback
@@ -47,6 +47,7 @@ class RGBDInput:
         self.held: deque = deque(maxlen=max(hold, 1))
         self.last_stamp = -1
         self.rejected = 0
+        self.frame_id = ''               # the colour camera's header.frame_id, once a frame has arrived
         self.undistort = Undistortion()
         self._reported: set = set()      # (topic, fault) already logged once
         self.sync = ApproximateTimeSynchronizer(2, 10, slop, self._on_pair)
@@ -104,6 +105,7 @@ class RGBDInput:
             self._warn_once(('pair', 'frame_id'), f"colour frame_id '{color.header.frame_id}' and depth frame_id "
                             f"'{depth.header.frame_id}' differ: Loopy assumes depth registered to the colour camera "
                             '(RealSense: aligned_depth_to_color); using it as if it were')
+        self.frame_id = color.header.frame_id
         if self.intrinsics is None:
             if not self.held:
                 self.log.warning(f'no camera_info on {self.topics[2]} yet: holding frames until it arrives')

@@ -29,7 +29,16 @@ DIAGNOSTICS = '/diagnostics'                # each node's health, 1 Hz (diagnost
 
 # Frames (REP-105 / REP-103).
 MAP_FRAME = 'map'
+ODOM_FRAME = 'odom'
+BASE_FRAME = 'base_link'
 CAMERA_OPTICAL_FRAME = 'camera_color_optical_frame'
+
+
+def relative(name: str) -> str:
+    """A default topic name as nodes open it: relative, so that ``-r __ns:=/robot1`` moves it to
+    /robot1/...; the constants above are the names it resolves to in the root namespace (as bags hold
+    them). /clock, /diagnostics and /tf stay absolute, as ROS tools expect them."""
+    return name.lstrip('/')
 
 
 def submap_frame(submap_id: int) -> str:

@@ -90,6 +90,7 @@ class MotionPrior:
         self._prev_rgbd = None
         self._K = None
         self.odometry_failures = 0
+        self.information = None   # the last legacy odometry's 6x6 information (rotation, translation; prev camera)
         # the solver settings, made once (they are the same for every frame pair)
         self._legacy_option = o3d.pipelines.odometry.OdometryOption(
             iteration_number_per_pyramid_level=o3d.utility.IntVector(list(self.iterations)),
@@ -122,7 +123,9 @@ class MotionPrior:
             depth = np.asarray(cur.depth)
             in_range = int(((depth > self.depth_min) & (depth < self.depth_max)).sum())
             fitness = info[5, 5] / in_range if in_range else 0.0
-            return T if ok and fitness >= self.min_fitness and np.all(np.isfinite(T)) else None
+            good = ok and fitness >= self.min_fitness and np.all(np.isfinite(T))
+            self.information = np.asarray(info) if good else None
+            return T if good else None
         try:
             res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
                 cur, self._prev_rgbd, self._K, o3c.Tensor(np.eye(4)), 1.0, self.depth_max, self._criteria,
@@ -141,6 +144,7 @@ class MotionPrior:
 
     def guess(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, poses: list[np.ndarray]) -> np.ndarray:
         """Initial camera-to-world pose of this frame given the poses tracked so far (at least one)."""
+        self.information = None
         if self.mode == 'odometry':
             cur = self._rgbd(rgb_u8, depth_m)
             if self._K is None:

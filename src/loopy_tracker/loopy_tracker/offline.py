@@ -8,7 +8,8 @@ its worker thread as in the node; ``--deterministic`` waits for them at each sub
 capture (``MappingSession.finalize``: fusion, refinement, renders, mesh) are the product's. It writes what
 ``loopy-slam run`` writes (trajectory.txt, map.ply, mesh.ply, metrics.json with the same keys, less those only
 a DDS run has: nodes_run, nodes_missing, processes, respawns, topics_recorded). The SLAM never reads ground
-truth: the first pose is the identity, and the scoring (``evaluation.run_score``) runs afterwards.
+truth: the base (x forward, z up) starts at the identity of map, and the scoring (``evaluation.run_score``)
+runs afterwards.
 """
 from __future__ import annotations
 

@@ -20,11 +20,14 @@ from loopy_mapper.neural_point_cloud import NeuralPointCloud
 from loopy_mapper.submap import MappingSchedule, needs_new_submap
 from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.corrections import correction_of
+from loopy_msgs_py.frames import OPTICAL_IN_BASE, camera_start_pose
 
 from .motion_prior import MotionPrior
 from .tracking import FrameTracker
 
 TRACKING_MODES = ('neural', 'odometry')     # the prior refined by the solver, or the prior alone
+ODOMETRY_POINT_STD_M = 0.01     # scales Open3D's (unit-noise) odometry information into a covariance
+UNKNOWN_POSE_STD = 1.0          # m and rad: the covariance of a pose no solver or odometry backs
 
 
 @dataclass
@@ -42,6 +45,7 @@ class TrackedFrame:
     iterations: int = 0         # solver iterations run
     fallback: str = ''          # why the pose is the motion prior's guess ('' = the solver's pose)
     track_s: float = 0.0        # seconds the guess and the solver took
+    covariance: np.ndarray | None = None  # 6x6 over (rotation, translation) increments in the local frame
 
 
 @dataclass
@@ -63,7 +67,8 @@ class TrackingSession:
         self.theta, self.sigma = submap_translation_m, submap_rotation_deg
         self.tracker = FrameTracker(cfg)
         self.prior = MotionPrior.from_config(cfg.tracking)
-        self.start_pose = np.eye(4) if start_pose is None else start_pose
+        # the first camera pose in map: the base (x forward, z up) at the identity, unless given
+        self.start_pose = camera_start_pose(OPTICAL_IN_BASE) if start_pose is None else start_pose
         self.model: Model | None = None
         self.local_poses: list[np.ndarray] = []
         self.frames: list[TrackedFrame] = []
@@ -95,8 +100,9 @@ class TrackingSession:
         t0 = time.perf_counter()
         guess = self.prior.guess(rgb_u8, depth_m, intr, self.local_poses)
         loss, valid, tracked, iters, fallback = float('nan'), 0, False, 0, ''
+        cov = self._prior_covariance()
         if k == 0:
-            T = self.start_pose.copy()
+            T, cov = self.start_pose.copy(), np.zeros((6, 6))
         elif self.cfg.tracking.mode == 'odometry':
             T, fallback = guess, 'odometry mode'
         elif self.model is None or len(self.model.cloud) == 0:
@@ -107,6 +113,8 @@ class TrackingSession:
                 res = self.tracker.track(self.model.cloud, self.model.decoders, pf, guess)
             T, loss, valid, tracked, iters = res.T_wc, res.loss, res.valid_rays, True, res.iterations
             fallback = '' if res.converged else 'solver did not improve on the guess'
+            if res.converged and res.covariance is not None:
+                cov = res.covariance
         self.local_poses.append(T)
         new_submap = k == 0 or needs_new_submap(T, self.keyframe_local, self.theta, self.sigma)
         if new_submap:
@@ -114,9 +122,23 @@ class TrackingSession:
             self.keyframe_local = T.copy()
         mapping = self.schedule.step(new_submap)
         f = TrackedFrame(k, stamp_ns, self.correction(self.submap_id) @ T, T, self.submap_id, new_submap, mapping,
-                         tracked, loss, valid, iters, fallback, time.perf_counter() - t0)
+                         tracked, loss, valid, iters, fallback, time.perf_counter() - t0, cov)
         self.frames.append(f)
         return f
+
+    def _prior_covariance(self) -> np.ndarray:
+        """The motion prior's uncertainty: its frame-to-frame odometry's information turned into the local
+        frame's axes (as if about the camera centre: the lever arm is one frame's motion), or a broad one."""
+        info = self.prior.information
+        if info is not None and self.local_poses:
+            try:
+                cov = np.linalg.inv(info) * ODOMETRY_POINT_STD_M ** 2
+            except np.linalg.LinAlgError:
+                cov = None
+            if cov is not None and np.all(np.isfinite(cov)):
+                R = np.kron(np.eye(2), self.local_poses[-1][:3, :3])
+                return R @ cov @ R.T
+        return np.eye(6) * UNKNOWN_POSE_STD ** 2
 
     def stats(self) -> dict:
         """Tracking health over the stream so far (metrics.json keys)."""

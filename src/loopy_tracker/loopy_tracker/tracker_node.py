@@ -1,10 +1,11 @@
 """tracker_node: frame-to-model tracking of each RGB-D frame against the active submap it last received.
 
 Subscribes: colour, depth, camera_info (synchronised; see loopy_msgs_py.rgbd_input), the active submap model
-(/loopy/active_submap/model + /decoders, latched). Publishes /loopy/pose (PoseStamped, the image stamp),
-/loopy/odometry, /loopy/path, /loopy/keyframes (PoseStamped per global keyframe, frame_id submap_<id>) and, for
-the mapper and loop closer, /loopy/tracked_frames (every frame's pose in its submap's frame, frame_id
-submap_<id>: one message says both where the frame is and which submap it belongs to).
+(/loopy/active_submap/model + /decoders, latched). Publishes /loopy/pose (the camera's PoseStamped in map, the
+image stamp), /loopy/odometry (REP-105: the base in odom, continuous through loop closures), /loopy/path,
+/loopy/keyframes (PoseStamped per global keyframe, frame_id submap_<id>), the TF tree of loopy_msgs_py.frames
+on /tf and /tf_static and, for the mapper and loop closer, /loopy/tracked_frames (every frame's pose in its
+submap's frame, frame_id submap_<id>: one message says both where the frame is and which submap it belongs to).
 
 Live mode never waits for the mapper: it keeps the newest frame only (counting the ones it drops) and tracks
 against the last model. In lockstep (bag regression) it tracks every frame in order, waits for the model of
@@ -28,9 +29,11 @@ from loopy_mapper.config import SlamConfig, load_preset
 from loopy_msgs_py import topics
 from loopy_msgs_py.conversions import ConversionError
 from loopy_msgs_py.conversions.model import msg_to_cloud_state, multiarray_to_tensors
-from loopy_msgs_py.conversions.pose import (matrices_to_path, matrix_to_odometry, matrix_to_pose_stamped, ns_to_stamp,
-                                           pose_array_to_corrections)
+from loopy_msgs_py.conversions.pose import (matrices_to_path, matrix_to_odometry, matrix_to_pose_stamped,
+                                           matrix_to_transform, ns_to_stamp, pose_array_to_corrections)
 from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
+from loopy_msgs_py.frames import (DEFAULT_BASE_TO_CAMERA, base_pose, camera_start_pose, extrinsic, twist,
+                                  world_covariance_to_base)
 from loopy_msgs_py.node_diagnostics import OK, WARN, NodeDiagnostics
 from loopy_msgs_py.node_runtime import declare, parameters_dict, reject_unknown_parameters, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
@@ -51,27 +54,32 @@ class TrackerNode(Node):
         # lockstep: frame j is tracked against a model that includes every frame mapped before j - lag
         self.model_lag = int(d('lockstep_model_lag', 0))
         self.map_frame = d('map_frame', topics.MAP_FRAME)
-        self.camera_frame = d('camera_frame', topics.CAMERA_OPTICAL_FRAME)
+        self.odom_frame = d('odom_frame', topics.ODOM_FRAME)
+        self.base_frame = d('base_frame', topics.BASE_FRAME)
+        self.camera_frame = d('camera_frame', '')           # '' = the colour image's header.frame_id
+        self.T_base_cam = extrinsic(d('base_to_camera', list(DEFAULT_BASE_TO_CAMERA)))
+        self.tf_pubs = self._tf_publishers() if d('publish_tf', True) else None
         params = parameters_dict(self)
         cfg = load_preset(str(params.get('preset', 'cpu')), params)
         cfg.device = self.device
         self.session = TrackingSession(cfg, float(d('submap_translation_m', 0.3)),
-                                       float(d('submap_rotation_deg', 20.0)))
+                                       float(d('submap_rotation_deg', 20.0)), camera_start_pose(self.T_base_cam))
+        self.last_base: tuple[int, object] | None = None    # (stamp_ns, T_odom<-base) of the last frame
         self.queue: deque = deque()
         self.dropped = 0
         self.pending_cloud: dict[int, tuple[str, dict]] = {}
         self.pending_decoders: dict[int, dict] = {}
         self.models: dict = {}               # stamp -> Model, the newest few (lockstep picks one exactly)
         latched = topics.latched_qos()
-        self.pose_pub = self.create_publisher(PoseStamped, topics.POSE, topics.bag_qos())
-        self.odom_pub = self.create_publisher(Odometry, topics.ODOMETRY, 10)
-        self.path_pub = self.create_publisher(PathMsg, topics.PATH, latched)
-        self.kf_pub = self.create_publisher(PoseStamped, topics.KEYFRAMES, topics.stream_qos())
-        self.local_pub = self.create_publisher(PoseStamped, topics.TRACKED_FRAMES, topics.stream_qos())
-        self.ack_pub = self.create_publisher(Header, d('ack_topic', topics.PLAYER_ACK), topics.stream_qos())
-        self.create_subscription(PointCloud2, topics.ACTIVE_SUBMAP_MODEL, self._on_model_cloud, latched)
-        self.create_subscription(Float32MultiArray, topics.ACTIVE_SUBMAP_DECODERS, self._on_decoders, latched)
-        self.create_subscription(PoseArray, topics.CORRECTIONS, self._on_corrections, latched)
+        self.pose_pub = self.create_publisher(PoseStamped, topics.relative(topics.POSE), topics.bag_qos())
+        self.odom_pub = self.create_publisher(Odometry, topics.relative(topics.ODOMETRY), 10)
+        self.path_pub = self.create_publisher(PathMsg, topics.relative(topics.PATH), latched)
+        self.kf_pub = self.create_publisher(PoseStamped, topics.relative(topics.KEYFRAMES), topics.stream_qos())
+        self.local_pub = self.create_publisher(PoseStamped, topics.relative(topics.TRACKED_FRAMES), topics.stream_qos())
+        self.ack_pub = self.create_publisher(Header, d('ack_topic', topics.relative(topics.PLAYER_ACK)), topics.stream_qos())
+        self.create_subscription(PointCloud2, topics.relative(topics.ACTIVE_SUBMAP_MODEL), self._on_model_cloud, latched)
+        self.create_subscription(Float32MultiArray, topics.relative(topics.ACTIVE_SUBMAP_DECODERS), self._on_decoders, latched)
+        self.create_subscription(PoseArray, topics.relative(topics.CORRECTIONS), self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame)
         reject_unknown_parameters(self, SlamConfig.keys())
         NodeDiagnostics(self, 'tracking', self._health)
@@ -152,6 +160,44 @@ class TrackerNode(Node):
             return WARN, f'frame {last.index}: {last.fallback}', values
         return OK, 'tracking', values
 
+    def _tf_publishers(self):
+        """(/tf, /tf_static) publishers with tf2_ros's QoS, or None when tf2_msgs is not installed
+        (scripts/build_tf2_msgs.sh builds it where no ROS install provides it)."""
+        try:
+            from tf2_msgs.msg import TFMessage
+        except ImportError:
+            self.get_logger().error('tf2_msgs is not installed: no TF is published (scripts/build_tf2_msgs.sh)')
+            return None
+        from rclpy.qos import DurabilityPolicy, QoSProfile
+        static = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.static_sent = False
+        return TFMessage, self.create_publisher(TFMessage, '/tf', 100), self.create_publisher(TFMessage, '/tf_static', static)
+
+    def _publish_tf(self, f, stamp, camera_frame: str) -> None:
+        """map -> odom (the active submap's correction), odom -> base, map -> submap_<id> for every submap so
+        far (re-sent with each frame: a TF buffer forgets after 10 s), and once base -> camera on /tf_static."""
+        TFMessage, tf_pub, static_pub = self.tf_pubs
+        if not self.static_sent:
+            static_pub.publish(TFMessage(transforms=[
+                matrix_to_transform(self.T_base_cam, stamp, self.base_frame, camera_frame)]))
+            self.static_sent = True
+        edges = [matrix_to_transform(self.session.correction(f.submap_id), stamp, self.map_frame, self.odom_frame),
+                 matrix_to_transform(base_pose(f.T_local, self.T_base_cam), stamp, self.odom_frame, self.base_frame)]
+        edges += [matrix_to_transform(self.session.correction(i), stamp, self.map_frame, topics.submap_frame(i))
+                  for i in range(f.submap_id + 1)]
+        tf_pub.publish(TFMessage(transforms=edges))
+
+    def _odometry(self, f, stamp):
+        """REP-105 odometry: the base in odom (continuous through loop closures), the frame's covariance,
+        the twist by finite differences against the previous frame."""
+        T_base = base_pose(f.T_local, self.T_base_cam)
+        cov = None if f.covariance is None else world_covariance_to_base(f.covariance, f.T_local, self.T_base_cam)
+        lin = ang = None
+        if self.last_base is not None:
+            lin, ang = twist(self.last_base[1], T_base, (f.stamp_ns - self.last_base[0]) * 1e-9)
+        self.last_base = (f.stamp_ns, T_base)
+        return matrix_to_odometry(T_base, stamp, self.odom_frame, self.base_frame, cov, lin, ang)
+
     def _publish_path(self, stamp) -> None:
         frames = self.session.frames
         self.path_pub.publish(matrices_to_path([x.stamp_ns * 1e-9 for x in frames], self.session.map_poses(),
@@ -197,7 +243,9 @@ class TrackerNode(Node):
             self.get_logger().info(f'frame {f.index}: global keyframe, submap {f.submap_id}')
         self.local_pub.publish(matrix_to_pose_stamped(f.T_local, stamp, topics.submap_frame(f.submap_id)))
         self.pose_pub.publish(matrix_to_pose_stamped(f.T_wc, stamp, self.map_frame))
-        self.odom_pub.publish(matrix_to_odometry(f.T_wc, stamp, self.map_frame, self.camera_frame))
+        self.odom_pub.publish(self._odometry(f, stamp))
+        if self.tf_pubs is not None:
+            self._publish_tf(f, stamp, self.camera_frame or self.input.frame_id or topics.CAMERA_OPTICAL_FRAME)
         self._publish_path(stamp)
         if self.lockstep:
             self.ack_pub.publish(Header(stamp=stamp))

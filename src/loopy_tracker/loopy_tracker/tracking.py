@@ -45,6 +45,7 @@ class TrackingResult:
     iterations: int             # iterations actually run
     valid_rays: int
     converged: bool = True      # False: the solver stopped without improving on the guess (pose = guess)
+    covariance: np.ndarray | None = None   # 6x6 over (rotation, translation) world increments (Gauss-Newton)
 
 
 @dataclass
@@ -206,7 +207,22 @@ class FrameTracker:
             moved_by = step if best is not None else delta
             if np.linalg.norm(moved_by[:3]) < tc.stop_rotation and np.linalg.norm(moved_by[3:]) < tc.stop_translation:
                 break
-        return TrackingResult(T, lin.loss, it, int(lin.inliers.sum()), converged=moved)
+        return TrackingResult(T, lin.loss, it, int(lin.inliers.sum()), converged=moved,
+                              covariance=self._covariance(lin))
+
+    @staticmethod
+    def _covariance(lin: Linearisation) -> np.ndarray | None:
+        """sigma^2 (J^T W J)^-1 at the final pose, sigma^2 the weighted residual variance: the pose's
+        Gauss-Newton uncertainty (None when the system is singular)."""
+        Jw = (lin.J * lin.weights[..., None]).reshape(-1, 6).double()
+        H = Jw.T @ lin.J.reshape(-1, 6).double()
+        dof = max(int((lin.weights > 0).sum()) - 6, 1)
+        s2 = float((lin.weights * lin.resid ** 2).sum()) / dof
+        try:
+            cov = torch.linalg.inv(H).cpu().numpy() * s2
+        except RuntimeError:
+            return None
+        return cov if np.all(np.isfinite(cov)) else None
 
 
 def apply_increment(T: np.ndarray, delta: np.ndarray) -> np.ndarray:

@@ -35,7 +35,7 @@ class BagPlayer(Node):
         self.declare_parameter('duration', 0.0)        # seconds; 0: to the end
         self.declare_parameter('publish_clock', True)
         self.declare_parameter('lockstep', False)
-        self.declare_parameter('ack_topic', topics.PLAYER_ACK)
+        self.declare_parameter('ack_topic', topics.relative(topics.PLAYER_ACK))
         self.declare_parameter('ack_timeout', 120.0)   # seconds before a missing ack is logged and skipped
         self.declare_parameter('decompress', True)
         self.declare_parameter('wait_for', [''])          # 'topic=N': start once topic has N readers
@@ -61,7 +61,8 @@ class BagPlayer(Node):
         for topic, (msgtype, _) in bag_topics(bag).items():
             if wanted is None or topic in wanted:
                 out_topic, out_type = self._replayed_as(topic, msgtype)
-                self.publishers_[out_topic] = self.create_publisher(get_message(out_type), out_topic,
+                # relative: a player started in a namespace (-r __ns:=/robot1) replays into it
+                self.publishers_[out_topic] = self.create_publisher(get_message(out_type), topics.relative(out_topic),
                                                                     latched.get(out_topic, qos))
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK, 10) if p('publish_clock') else None
         self.acked: set[int] = set()

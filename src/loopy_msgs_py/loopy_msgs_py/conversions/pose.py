@@ -1,4 +1,4 @@
-"""PoseStamped / Odometry / Path <-> 4x4 matrices.
+"""PoseStamped / Odometry / Path / TransformStamped <-> 4x4 matrices.
 
 Inside Loopy a pose is a 4x4 camera-to-world matrix T_wc whose camera frame is the REP-103 optical frame
 (x right, y down, z forward; the OpenCV convention), world = frame ``map``. These messages carry the pose of
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Pose, PoseArray, PoseStamped
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped, TransformStamped
 from nav_msgs.msg import Odometry, Path
 from scipy.spatial.transform import Rotation
 
@@ -76,15 +76,42 @@ def odometry_to_matrix(msg: Odometry) -> np.ndarray:
     return pose_to_matrix(msg.pose.pose)
 
 
-def matrix_to_odometry(T: np.ndarray, stamp: Time | None = None, frame_id: str = 'map',
-                       child_frame_id: str = 'camera_color_optical_frame') -> Odometry:
+def matrix_to_odometry(T: np.ndarray, stamp: Time | None = None, frame_id: str = 'odom',
+                       child_frame_id: str = 'base_link', covariance: np.ndarray | None = None,
+                       linear: np.ndarray | None = None, angular: np.ndarray | None = None) -> Odometry:
+    """The pose of ``child_frame_id`` in ``frame_id``; covariance 6x6 over (x, y, z, rx, ry, rz); twist in
+    the child's axes."""
     msg = Odometry()
     if stamp is not None:
         msg.header.stamp = stamp
     msg.header.frame_id = frame_id
     msg.child_frame_id = child_frame_id
     msg.pose.pose = matrix_to_pose(T)
+    if covariance is not None:
+        msg.pose.covariance = [float(v) for v in np.asarray(covariance, float).reshape(36)]
+    for vec, values in ((msg.twist.twist.linear, linear), (msg.twist.twist.angular, angular)):
+        if values is not None:
+            vec.x, vec.y, vec.z = (float(v) for v in values)
     return msg
+
+
+def matrix_to_transform(T: np.ndarray, stamp: Time, parent: str, child: str) -> TransformStamped:
+    """T_parent<-child as a TF edge parent -> child."""
+    p = matrix_to_pose(T)
+    msg = TransformStamped()
+    msg.header.stamp, msg.header.frame_id, msg.child_frame_id = stamp, parent, child
+    msg.transform.translation.x, msg.transform.translation.y, msg.transform.translation.z = (
+        p.position.x, p.position.y, p.position.z)
+    msg.transform.rotation = p.orientation
+    return msg
+
+
+def transform_to_matrix(msg: TransformStamped) -> np.ndarray:
+    t, q = msg.transform.translation, msg.transform.rotation
+    pose = Pose()
+    pose.position.x, pose.position.y, pose.position.z = t.x, t.y, t.z
+    pose.orientation = q
+    return pose_to_matrix(pose)
 
 
 def path_to_matrices(msg: Path) -> tuple[np.ndarray, np.ndarray]:
