@@ -55,3 +55,23 @@ def test_covariance_moves_to_the_base_with_its_lever_arm():
         out.append(np.r_[b[:3, 3] - base0[:3, 3], Rotation.from_matrix(b[:3, :3] @ base0[:3, :3].T).as_rotvec()])
     empirical = np.cov(np.array(out).T)
     np.testing.assert_allclose(frames.world_covariance_to_base(cov, T_cam, T_bc), empirical, atol=2e-5)
+
+
+def test_external_odometry_interpolates_and_maps_through_the_extrinsic():
+    from loopy_tracker.external_odometry import ExternalOdometry
+    T_bc = frames.extrinsic([0.2, 0.0, 0.1] + frames.DEFAULT_BASE_TO_CAMERA[3:])
+    ext = ExternalOdometry(T_bc, max_gap_s=0.2)
+    base = [pose([0, 0, 0.2 * k], [0.1 * k, 0, 0]) for k in range(4)]      # 10 cm and 0.2 rad per 0.1 s
+    for k, T in enumerate(base):
+        assert ext.add(k * 100_000_000, T)
+    assert not ext.add(0, base[0])                                        # older than the last: ignored
+    mid = ext.pose_at(50_000_000)
+    np.testing.assert_allclose(mid[:3, 3], [0.05, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(Rotation.from_matrix(mid[:3, :3]).as_rotvec(), [0, 0, 0.1], atol=1e-12)
+    # the camera moves as the base does, seen through the extrinsic: cam_a -> cam_b
+    motion = ext.camera_motion(100_000_000, 300_000_000)
+    want = np.linalg.inv(base[1] @ T_bc) @ base[3] @ T_bc
+    np.testing.assert_allclose(motion, want, atol=1e-12)
+    assert ext.pose_at(400_000_000) is not None                           # held 0.1 s past the newest
+    assert ext.camera_motion(100_000_000, 600_000_000) is None            # stale: 0.3 s past it
+    assert ext.pose_at(-1) is None

@@ -9,7 +9,7 @@ from loopy_msgs_py import topics
 from loopy_msgs_py.bags.bag_io import read_bag_frames
 from loopy_msgs_py.conversions.camera_info import intrinsics_to_camera_info
 from loopy_msgs_py.conversions.image import depth_to_image, numpy_to_compressed, numpy_to_image
-from loopy_msgs_py.conversions.pose import ns_to_stamp, stamp_to_ns
+from loopy_msgs_py.conversions.pose import matrix_to_pose, ns_to_stamp, pose_stamped_to_matrix, stamp_to_ns
 from loopy_msgs_py.evaluation.trajectory_metrics import read_tum_trajectory
 from loopy_msgs_py.presets import preset_file
 from test_dds_processes import rclpy_node, start, stop  # noqa: F401  (rclpy_node is a fixture)
@@ -22,7 +22,7 @@ def stamp_of(k: int) -> int:
 class TrackerUnderTest:
     """A tracker_node process and this test's publishers of its colour, depth and camera_info inputs."""
 
-    def __init__(self, node, tmp_path, ros_env, transport='raw'):
+    def __init__(self, node, tmp_path, ros_env, transport='raw', extra=()):
         from geometry_msgs.msg import PoseStamped
         from sensor_msgs.msg import CameraInfo, CompressedImage, Image
         msg_type, suffixes = (Image, ('', '')) if transport == 'raw' else (CompressedImage, ('/compressed',
@@ -31,12 +31,16 @@ class TrackerUnderTest:
         self.color = node.create_publisher(msg_type, topics.COLOR_IMAGE + suffixes[0], q)
         self.depth = node.create_publisher(msg_type, topics.DEPTH_IMAGE + suffixes[1], q)
         self.info = node.create_publisher(CameraInfo, topics.COLOR_INFO, q)
-        self.poses = []
-        node.create_subscription(PoseStamped, topics.POSE, lambda m: self.poses.append(stamp_to_ns(m.header.stamp)), q)
+        self.poses, self.matrices = [], []
+
+        def on_pose(m):
+            self.poses.append(stamp_to_ns(m.header.stamp))
+            self.matrices.append(pose_stamped_to_matrix(m))
+        node.create_subscription(PoseStamped, topics.POSE, on_pose, q)
         self.log_path = tmp_path / 'tracker.log'
         self.proc = start('tracker_node', '--params-file', str(preset_file('cpu')), '-p', 'input_qos:=reliable',
                           '-p', 'lockstep:=true', '-p', 'model_timeout:=0.5', '-p', f'output_dir:={tmp_path}',
-                          '-p', f'image_transport:={transport}', env=ros_env, log=self.log_path)
+                          '-p', f'image_transport:={transport}', *extra, env=ros_env, log=self.log_path)
         writers = (self.color, self.depth, self.info)
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and min(w.get_subscription_count() for w in writers) < 1:
@@ -115,6 +119,34 @@ def test_tracker_takes_camera_driver_encodings(tmp_path, ros_env, small_bag, rcl
     assert log.count('input frame rejected') == 1 and "'bayer_rggb8' is not a colour encoding" in log, log
     assert 'logged once for this topic' in log
     assert log.count('differ: Loopy assumes depth registered') == 1, log
+
+
+def test_tracker_starts_at_the_initial_pose_with_the_camera_as_mounted(tmp_path, ros_env, small_bag,
+                                                                        rclpy_node):  # noqa: F811
+    """initial_pose_topic anchors the base's start in map and base_to_camera mounts the camera: the first
+    /loopy/pose is their product."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from loopy_msgs_py.frames import extrinsic
+    from scipy.spatial.transform import Rotation
+    T_init = np.eye(4)
+    T_init[:3, :3] = Rotation.from_euler('z', 90, degrees=True).as_matrix()
+    T_init[:3, 3] = [1.0, 2.0, 0.0]
+    start = PoseWithCovarianceStamped()
+    start.header.frame_id = 'map'
+    start.pose.pose = matrix_to_pose(T_init)
+    rclpy_node.create_publisher(PoseWithCovarianceStamped, '/initialpose', topics.latched_qos()).publish(start)
+    mount = [0.1, 0.0, 0.5, -0.5, 0.5, -0.5, 0.5]
+    frames, intr = read_bag_frames(small_bag)
+    tr = TrackerUnderTest(rclpy_node, tmp_path, ros_env, extra=('-p', 'initial_pose_topic:=/initialpose', '-p',
+                                                                f'base_to_camera:={mount}'))
+    tr.info.publish(intrinsics_to_camera_info(intr))
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and 'initial pose: base at' not in tr.log_path.read_text():
+        time.sleep(0.1)
+    for k in range(2):
+        tr.send(numpy_to_image(frames[k].rgb, 'rgb8'), depth_to_image(frames[k].depth, '16UC1'), stamp_of(k))
+    log = tr.wait_for_poses(2)
+    np.testing.assert_allclose(tr.matrices[0], T_init @ extrinsic(mount), atol=1e-6, err_msg=log)
 
 
 def test_tracker_takes_compressed_transport(tmp_path, ros_env, small_bag, rclpy_node):  # noqa: F811

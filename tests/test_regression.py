@@ -23,10 +23,10 @@ FRAMES = 300
 DDS_ONLY_KEYS = {'nodes_run', 'nodes_missing', 'processes', 'respawns', 'topics_recorded'}
 
 
-def run_graph(tmp_path_factory, name, *extra):
+def run_graph(tmp_path_factory, name, *extra, bag=BUNDLED_BAG, preset='cpu'):
     out = tmp_path_factory.mktemp(name)
     env = ros_environment(next_domain_id(), out / 'roslog')
-    run_exe('loopy-slam', 'run', '--bag', str(BUNDLED_BAG), '--preset', 'cpu', '--out', str(out / 'run'),
+    run_exe('loopy-slam', 'run', '--bag', str(bag), '--preset', str(preset), '--out', str(out / 'run'),
             '--domain-id', env['ROS_DOMAIN_ID'], *extra, env=env, timeout=2400)
     return out / 'run', json.loads((out / 'run' / 'metrics.json').read_text())
 
@@ -118,6 +118,52 @@ def test_first_100_frames_through_both_drivers(tmp_path_factory):
         assert rec.get(topic, ('', 0))[1] > 0, topic
     assert m_dds['ate_rmse_m'] <= EXPECTED['ate_rmse_m_first_100_no_lc'] + EXPECTED['first_100_tolerance_m']
     assert abs(m_dds['sim3_scale'] - 1) <= EXPECTED['sim3_scale_tolerance']
+
+
+def bag_with_wheel_odometry(src, out, frames: int, rng) -> None:
+    """The first ``frames`` frames of ``src`` plus /wheel/odom: the base's ground-truth motion (through the
+    default extrinsic) with a random walk of 1 mm and 0.05 deg per frame, as a drifting wheel odometry."""
+    from scipy.spatial.transform import Rotation
+    from loopy_msgs_py.bags.bag_io import BagWriter, iter_bag
+    from loopy_msgs_py.conversions.pose import matrix_to_odometry, ns_to_stamp, pose_stamped_to_matrix
+    from loopy_msgs_py.frames import OPTICAL_IN_BASE
+    stamps = sorted({m.stamp_ns for m in iter_bag(src, {topics.COLOR_INFO})})[:frames]
+    T_cb = np.linalg.inv(OPTICAL_IN_BASE)
+    odom, prev_gt = None, None
+    with BagWriter(out) as bag:
+        for m in iter_bag(src):
+            if m.stamp_ns > stamps[-1]:
+                break
+            bag.write_raw(m.topic, m.msgtype, m.data, m.stamp_ns)
+            if m.topic != topics.GROUND_TRUTH_POSE:
+                continue
+            gt = pose_stamped_to_matrix(m.decode()) @ T_cb                  # the base's true pose
+            if odom is None:
+                odom = np.eye(4)
+            else:
+                noise = np.eye(4)
+                noise[:3, :3] = Rotation.from_rotvec(rng.normal(0, np.radians(0.05), 3)).as_matrix()
+                noise[:3, 3] = rng.normal(0, 0.001, 3)
+                odom = odom @ np.linalg.inv(prev_gt) @ gt @ noise
+            prev_gt = gt
+            bag.write('/wheel/odom', matrix_to_odometry(odom, ns_to_stamp(m.stamp_ns), 'wheel_odom', 'base_link'),
+                      m.stamp_ns)
+
+
+@pytest.mark.slow
+def test_external_odometry_drives_the_tracker(tmp_path_factory):
+    """Issue 12.3: with a drifting wheel odometry on ``odom_topic`` as the motion prior, the graph's ATE over
+    the first 100 frames is no worse than without it (the measured first-100 figure)."""
+    work = tmp_path_factory.mktemp('wheel_odometry')
+    n = 100
+    bag_with_wheel_odometry(BUNDLED_BAG, work / 'bag.mcap', n, np.random.default_rng(0))
+    preset = work / 'cpu_with_odometry.yaml'
+    preset.write_text((REPO / 'src/loopy_msgs_py/loopy_msgs_py/config/presets/cpu.yaml').read_text() +
+                      '\ntracker:\n  ros__parameters:\n    odom_topic: /wheel/odom\n')
+    out, m = run_graph(tmp_path_factory, 'wheel_odometry_run', '--no-loop-closure', '--no-finalize',
+                       bag=work / 'bag.mcap', preset=preset)
+    assert m['frames_tracked'] == n and m['external_odometry_frames'] >= n - 5    # the prior came from it
+    assert m['ate_rmse_m'] <= EXPECTED['ate_rmse_m_first_100_no_lc'], m['ate_rmse_m']
 
 
 @pytest.fixture(scope='module')

@@ -29,7 +29,10 @@ def constant_velocity(prev: np.ndarray, prev2: np.ndarray | None) -> np.ndarray:
 class ModelAlignment:
     """Frame-to-model point-to-plane ICP against a TSDF that integrates each frame at its tracked pose.
 
-    A frame is integrated when the next one arrives, at the pose tracking settled on (not the guess)."""
+    A frame is integrated when the next one arrives, at the pose tracking settled on (not the guess). The
+    model lives in the first camera's frame: Open3D's frame-to-model tracking is not invariant to the world
+    frame (100 frames of the bundled bag: ATE 2.2 cm with the world at the first camera, 6.5 cm with the
+    world turned 90 degrees about the camera's y axis, as a z-up map is), so poses are re-based on entry."""
 
     def __init__(self, intr: Intrinsics, voxel: float, depth_max: float, depth_min: float = 0.1):
         K = o3c.Tensor(intr.K.astype(np.float64))
@@ -41,6 +44,7 @@ class ModelAlignment:
         self.criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in (6, 3, 1)]
         self.frames = 0
         self.pending = False        # the input frame holds the last frame, integrated at its final pose next time
+        self.anchor: np.ndarray | None = None     # T_model<-world: the inverse of the first pose seen
 
     def align(self, rgb_u8: np.ndarray, depth_m: np.ndarray, guess: np.ndarray, prev_pose: np.ndarray | None,
               min_fitness: float) -> np.ndarray | None:
@@ -50,8 +54,10 @@ class ModelAlignment:
             return self._align(rgb_u8, depth_m, guess, prev_pose, min_fitness)
 
     def _align(self, rgb_u8, depth_m, guess, prev_pose, min_fitness):
+        if self.anchor is None and prev_pose is not None:
+            self.anchor = np.linalg.inv(prev_pose)
         if self.pending and prev_pose is not None:       # the input frame still holds the last frame
-            self.model.update_frame_pose(self.frames, o3c.Tensor(prev_pose))
+            self.model.update_frame_pose(self.frames, o3c.Tensor(self.anchor @ prev_pose))
             self.model.integrate(self.input, 1000.0, self.depth_max, 8.0)
             self.frames += 1
         depth_mm = (np.where(np.isfinite(depth_m), depth_m, 0) * 1000).clip(0, 65535).astype(np.uint16)
@@ -60,7 +66,7 @@ class ModelAlignment:
         self.pending = True
         if self.frames == 0:
             return None
-        self.model.update_frame_pose(self.frames, o3c.Tensor(guess))
+        self.model.update_frame_pose(self.frames, o3c.Tensor(self.anchor @ guess))
         self.model.synthesize_model_frame(self.raycast, 1000.0, self.depth_min, self.depth_max, 8.0, False)
         try:
             res = self.model.track_frame_to_model(self.input, self.raycast, 1000.0, self.depth_max, 0.07,
@@ -142,14 +148,21 @@ class MotionPrior:
             return o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
         return o3c.Tensor(intr.K.astype(np.float64))
 
-    def guess(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, poses: list[np.ndarray]) -> np.ndarray:
-        """Initial camera-to-world pose of this frame given the poses tracked so far (at least one)."""
+    def guess(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, poses: list[np.ndarray],
+              external: np.ndarray | None = None) -> np.ndarray:
+        """Initial camera-to-world pose of this frame given the poses tracked so far (at least one).
+        ``external``: the camera's motion from the previous frame by another source's odometry
+        (external_odometry), used in place of the frame-to-frame RGB-D odometry (the model alignment still
+        refines it)."""
         self.information = None
         if self.mode == 'odometry':
             cur = self._rgbd(rgb_u8, depth_m)
             if self._K is None:
                 self._K = self._intrinsic(intr)
-            T_rel = self._odometry(cur) if self._prev_rgbd is not None and poses else None
+            if external is not None and poses:
+                T_rel = external
+            else:
+                T_rel = self._odometry(cur) if self._prev_rgbd is not None and poses else None
             if T_rel is None and self._prev_rgbd is not None and poses:
                 self.odometry_failures += 1
             self._prev_rgbd = cur
@@ -162,7 +175,7 @@ class MotionPrior:
             if aligned is None and poses:
                 self.model_failures += 1
             return guess if aligned is None else aligned
-        return self._fallback(poses)
+        return poses[-1] @ external if external is not None and poses else self._fallback(poses)
 
     def _fallback(self, poses: list[np.ndarray]) -> np.ndarray:
         """The guess without odometry: the start, the previous pose, or constant velocity."""

@@ -76,6 +76,7 @@ class TrackingSession:
         self.keyframe_local: np.ndarray | None = None
         self.corrections: dict[int, np.ndarray] = {}     # T_map<-submap from the loop closer
         self.schedule = MappingSchedule(cfg.mapping.every, cfg.mapping.keyframe_every)
+        self.external_frames = 0        # frames whose prior motion came from another odometry source
 
     def make_model(self, cloud_state: dict, decoder_arrays: dict, submap_id: int, stamp_ns: int) -> Model:
         """A received model, ready to track against (assign it to ``model``); ValueError when its parts do
@@ -95,10 +96,13 @@ class TrackingSession:
                 return f.stamp_ns
         return None
 
-    def track(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, stamp_ns: int) -> TrackedFrame:
+    def track(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, stamp_ns: int,
+              external_motion: np.ndarray | None = None) -> TrackedFrame:
+        """``external_motion``: T_prev<-cur of the camera from another odometry source, the prior's motion."""
         k = len(self.frames)
         t0 = time.perf_counter()
-        guess = self.prior.guess(rgb_u8, depth_m, intr, self.local_poses)
+        guess = self.prior.guess(rgb_u8, depth_m, intr, self.local_poses, external_motion)
+        self.external_frames += external_motion is not None
         loss, valid, tracked, iters, fallback = float('nan'), 0, False, 0, ''
         cov = self._prior_covariance()
         if k == 0:
@@ -149,7 +153,8 @@ class TrackingSession:
                 'track_iters_mean': float(np.mean([f.iterations for f in solved])) if solved else 0.0,
                 'track_s_mean': float(np.mean([f.track_s for f in fr])) if fr else 0.0,
                 'odometry_method': self.cfg.tracking.odometry_method,
-                'odometry_failures': self.prior.odometry_failures, 'model_failures': self.prior.model_failures}
+                'odometry_failures': self.prior.odometry_failures, 'model_failures': self.prior.model_failures,
+                'external_odometry_frames': self.external_frames}
 
     def correction(self, submap_id: int) -> np.ndarray:
         """T_map<-submap (loopy_msgs_py.corrections)."""

@@ -19,7 +19,8 @@ from collections import deque
 from pathlib import Path
 
 import torch
-from geometry_msgs.msg import PoseArray, PoseStamped
+import numpy as np
+from geometry_msgs.msg import PoseArray, PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path as PathMsg
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
@@ -30,7 +31,8 @@ from loopy_msgs_py import topics
 from loopy_msgs_py.conversions import ConversionError
 from loopy_msgs_py.conversions.model import msg_to_cloud_state, multiarray_to_tensors
 from loopy_msgs_py.conversions.pose import (matrices_to_path, matrix_to_odometry, matrix_to_pose_stamped,
-                                           matrix_to_transform, ns_to_stamp, pose_array_to_corrections)
+                                           matrix_to_transform, ns_to_stamp, odometry_to_matrix,
+                                           pose_array_to_corrections, pose_to_matrix, stamp_to_ns)
 from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
 from loopy_msgs_py.frames import (DEFAULT_BASE_TO_CAMERA, base_pose, camera_start_pose, extrinsic, twist,
                                   world_covariance_to_base)
@@ -38,6 +40,7 @@ from loopy_msgs_py.node_diagnostics import OK, WARN, NodeDiagnostics
 from loopy_msgs_py.node_runtime import declare, parameters_dict, reject_unknown_parameters, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
 
+from .external_odometry import ExternalOdometry
 from .session import TrackingSession
 
 
@@ -81,6 +84,13 @@ class TrackerNode(Node):
         self.create_subscription(Float32MultiArray, topics.relative(topics.ACTIVE_SUBMAP_DECODERS), self._on_decoders, latched)
         self.create_subscription(PoseArray, topics.relative(topics.CORRECTIONS), self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame)
+        odom_topic = d('odom_topic', '')
+        self.external = ExternalOdometry(self.T_base_cam, float(d('odom_max_gap_s', 0.2))) if odom_topic else None
+        if odom_topic:
+            self.create_subscription(Odometry, odom_topic, self._on_external_odometry, topics.sensor_qos(50))
+        pose_topic = d('initial_pose_topic', '')
+        if pose_topic:
+            self.create_subscription(PoseWithCovarianceStamped, pose_topic, self._on_initial_pose, topics.latched_qos())
         reject_unknown_parameters(self, SlamConfig.keys())
         NodeDiagnostics(self, 'tracking', self._health)
         self.t_track = 0.0
@@ -89,6 +99,29 @@ class TrackerNode(Node):
                                f'{"lockstep" if self.lockstep else "live"}')
 
     # --- input -------------------------------------------------------------------------------------------
+    def _on_external_odometry(self, msg: Odometry) -> None:
+        try:
+            T = odometry_to_matrix(msg)
+        except ConversionError as exc:
+            self.get_logger().error(f'external odometry rejected: {exc}')
+            return
+        if not self.external.add(stamp_to_ns(msg.header.stamp), T):
+            self.get_logger().warning('external odometry not newer than its last sample: ignored',
+                                      throttle_duration_sec=10.0)
+
+    def _on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        """The base's start pose in map; only before the first frame (the map is anchored by then)."""
+        if self.session.frames:
+            self.get_logger().warning('initial pose after the first frame: ignored (the map is anchored)')
+            return
+        try:
+            T_map_base = pose_to_matrix(msg.pose.pose)
+        except ConversionError as exc:
+            self.get_logger().error(f'initial pose rejected: {exc}')
+            return
+        self.session.start_pose = camera_start_pose(self.T_base_cam, T_map_base)
+        self.get_logger().info(f'initial pose: base at {np.round(T_map_base[:3, 3], 3).tolist()} in {self.map_frame}')
+
     def _on_frame(self, stamp_ns, rgb, depth, intr) -> None:
         if not self.lockstep and self.queue:
             self.queue.clear()                # live: a newer frame supersedes an untracked one
@@ -216,7 +249,7 @@ class TrackerNode(Node):
         return False
 
     def run(self, spin_once) -> None:
-        waited_since = None
+        waited_since = self._odom_waited = None
         while True:
             spin_once(0.005 if self.queue else 0.05)
             if not self.queue:
@@ -229,12 +262,29 @@ class TrackerNode(Node):
                                         'tracking against the newest one held')
                 if self.models:
                     self.session.model = self.models[max(self.models)]
+            if self.lockstep and not self._odometry_ready(self.queue[0][0]):
+                continue
             waited_since = None
             self._track(*self.queue.popleft())
 
+    def _odometry_ready(self, stamp_ns: int) -> bool:
+        """Lockstep: a frame waits (up to 1 s) for an external odometry sample at or after its stamp, which
+        a replay sends beside the images but DDS may deliver after them."""
+        if self.external is None or self.external.newest_ns() >= stamp_ns:
+            self._odom_waited = None
+            return True
+        self._odom_waited = self._odom_waited or time.monotonic()
+        return time.monotonic() - self._odom_waited > 1.0
+
     def _track(self, stamp_ns, rgb, depth, intr) -> None:
         t0 = time.monotonic()
-        f = self.session.track(rgb, depth, intr, stamp_ns)
+        motion = None
+        if self.external is not None and self.session.frames:
+            motion = self.external.camera_motion(self.session.frames[-1].stamp_ns, stamp_ns)
+            if motion is None:
+                self.get_logger().warning('external odometry stale at this frame: RGB-D odometry prior instead',
+                                          throttle_duration_sec=10.0)
+        f = self.session.track(rgb, depth, intr, stamp_ns, motion)
         self.t_track += time.monotonic() - t0
         stamp = ns_to_stamp(stamp_ns)
         if f.new_submap:
