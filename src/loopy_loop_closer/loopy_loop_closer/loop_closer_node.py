@@ -15,6 +15,7 @@ that arrive after the restart).
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +31,7 @@ from loopy_msgs_py import topics
 from loopy_msgs_py.conversions.pose import (corrections_to_pose_array, stamp_to_ns,
                                            tracked_frame_to_submap_pose)
 from loopy_msgs_py.corrections import dense_corrections
+from loopy_msgs_py.graph_reset import offer_graph_reset
 from loopy_msgs_py.node_diagnostics import OK, NodeDiagnostics
 from loopy_msgs_py.node_runtime import declare, parameters_dict, reject_unknown_parameters, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
@@ -61,6 +63,8 @@ class LoopCloserNode(Node):
         NodeDiagnostics(self, 'loop closure', lambda: (OK, 'running', self.session.status()))
         self.create_timer(0.2, self._poll)
         self.create_service(Trigger, '~/optimize', self._srv_optimize)
+        self._session_args = (cfg, vocabulary, Path(state_dir) if state_dir else None)
+        offer_graph_reset(self, self._reset)
         restored = len(self.session.submaps)
         self.get_logger().info(f'loop closure: {vocabulary.words}-word vocabulary, top {cfg.top_k}, gap {cfg.min_gap}, '
                                f'prefilter {cfg.prefilter}, l_min {cfg.l_min}'
@@ -98,6 +102,24 @@ class LoopCloserNode(Node):
             self._publish()
         elif wait:
             self._publish_status()
+
+    def _reset(self) -> str:
+        """Registrations in flight finish first; the saved state goes too, so a respawn does not bring it back;
+        empty corrections replace the latched ones."""
+        n = len(self.session.submaps)
+        self.session.pool.shutdown(wait=True)
+        state_dir = self._session_args[2]
+        if state_dir is not None and state_dir.exists():
+            shutil.rmtree(state_dir)
+        self.session = LoopCloserSession(*self._session_args)
+        self.input.restart()
+        self.images.clear()
+        self.poses.clear()
+        identity = {0: np.eye(4)}
+        self.corr_pub.publish(corrections_to_pose_array(identity, self.map_frame, self.get_clock().now().to_msg()))
+        self._publish_markers(identity)
+        self._publish_status()
+        return f'{n} submaps and their loop edges dropped'
 
     def _srv_optimize(self, request, response):
         if self.session.optimize_now() is None:

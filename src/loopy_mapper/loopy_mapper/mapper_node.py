@@ -33,6 +33,7 @@ from loopy_msgs_py.conversions.pointcloud import xyz_rgb_to_cloud
 from loopy_msgs_py.conversions.pose import (ns_to_stamp, pose_array_to_corrections, stamp_to_ns,
                                            tracked_frame_to_submap_pose)
 from loopy_msgs_py.corrections import dense_corrections
+from loopy_msgs_py.graph_reset import offer_graph_reset
 from loopy_msgs_py.node_diagnostics import OK, WARN, NodeDiagnostics
 from loopy_msgs_py.node_runtime import declare, parameters_dict, reject_unknown_parameters, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
@@ -76,7 +77,7 @@ class MapperNode(Node):
         NodeDiagnostics(self, 'mapping', self._health)
         self.create_service(Trigger, '~/finalize', self._srv_finalize)
         self.create_service(Trigger, '~/save_map', self._srv_save)
-        self.create_service(Trigger, '~/reset', self._srv_reset)
+        offer_graph_reset(self, self._reset)
         self.get_logger().info(f'mapping on {device}, preset {cfg.preset}: every {cfg.mapping.every} frames, '
                                f'{cfg.mapping.iters} iterations x {cfg.mapping.pixels} pixels, window '
                                f'{cfg.mapping.window}')
@@ -197,15 +198,14 @@ class MapperNode(Node):
         response.success, response.message = True, str(out)
         return response
 
-    def _srv_reset(self, request, response):
+    def _reset(self) -> str:
         n = len(self.session.submaps.submaps)
         self.session = MappingSession(self.cfg)
         self.images.clear()
         self.poses.clear()
         self.mesh = None
-        self.get_logger().info(f'reset: {n} submaps dropped')
-        response.success, response.message = True, f'{n} submaps dropped'
-        return response
+        self.input.restart()
+        return f'{n} submaps dropped'
 
     def _save(self, out: Path) -> Path:
         written = self.session.write_outputs(out, self.mesh)

@@ -56,6 +56,11 @@ class RGBDInput:
         node.create_subscription(CameraInfo, info, self._on_info, qos)
         self.topics = (color, depth, info)
 
+    def restart(self) -> None:
+        """After a graph reset: frames may start over in time (a bag replayed again), held ones are dropped."""
+        self.last_stamp = -1
+        self.held.clear()
+
     def _reject(self, why: str, once: tuple | None = None) -> None:
         """Count a rejected frame and log why; a fault keyed by ``once`` (topic, kind) is logged only the
         first time, as it would otherwise repeat on every frame."""

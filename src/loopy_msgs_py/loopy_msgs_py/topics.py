@@ -24,6 +24,7 @@ CORRECTIONS = '/loopy/corrections'
 LOOP_MARKERS = '/loopy/loop_closures/markers'
 MESH = '/loopy/mesh'                         # the end-of-capture mesh (Marker TRIANGLE_LIST, latched)
 LOOP_STATUS = '/loopy/loop_closer/status'
+RESET = '/loopy/reset'                       # std_msgs/Header: every node drops its state (graph_reset)
 PLAYER_ACK = '/loopy/ack'
 DIAGNOSTICS = '/diagnostics'                # each node's health, 1 Hz (diagnostic_msgs, as rqt_robot_monitor reads)
 

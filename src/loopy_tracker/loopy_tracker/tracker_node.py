@@ -36,6 +36,7 @@ from loopy_msgs_py.conversions.pose import (matrices_to_path, matrix_to_odometry
 from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
 from loopy_msgs_py.frames import (DEFAULT_BASE_TO_CAMERA, base_pose, camera_start_pose, extrinsic, twist,
                                   world_covariance_to_base)
+from loopy_msgs_py.graph_reset import offer_graph_reset
 from loopy_msgs_py.node_diagnostics import OK, WARN, NodeDiagnostics
 from loopy_msgs_py.node_runtime import declare, parameters_dict, reject_unknown_parameters, run_node
 from loopy_msgs_py.rgbd_input import RGBDInput
@@ -65,8 +66,8 @@ class TrackerNode(Node):
         params = parameters_dict(self)
         cfg = load_preset(str(params.get('preset', 'cpu')), params)
         cfg.device = self.device
-        self.session = TrackingSession(cfg, float(d('submap_translation_m', 0.3)),
-                                       float(d('submap_rotation_deg', 20.0)), camera_start_pose(self.T_base_cam))
+        self._session_args = (cfg, float(d('submap_translation_m', 0.3)), float(d('submap_rotation_deg', 20.0)))
+        self.session = TrackingSession(*self._session_args, camera_start_pose(self.T_base_cam))
         self.last_base: tuple[int, object] | None = None    # (stamp_ns, T_odom<-base) of the last frame
         self.queue: deque = deque()
         self.dropped = 0
@@ -91,6 +92,7 @@ class TrackerNode(Node):
         pose_topic = d('initial_pose_topic', '')
         if pose_topic:
             self.create_subscription(PoseWithCovarianceStamped, pose_topic, self._on_initial_pose, topics.latched_qos())
+        offer_graph_reset(self, self._reset)
         reject_unknown_parameters(self, SlamConfig.keys())
         NodeDiagnostics(self, 'tracking', self._health)
         self.t_track = 0.0
@@ -179,6 +181,19 @@ class TrackerNode(Node):
         if self.session.apply_corrections(corr) and self.session.frames:
             self.get_logger().info(f'loop-closure corrections for {len(corr)} submaps: path re-based')
             self._publish_path(ns_to_stamp(self.session.frames[-1].stamp_ns))
+
+    def _reset(self) -> str:
+        """A fresh session (submap ids from 0, the map anchored at the next frame's start pose) and no model,
+        queued frame or correction of the old graph."""
+        n = len(self.session.frames)
+        self.session = TrackingSession(*self._session_args, self.session.start_pose)
+        self.queue.clear()
+        self.models.clear()
+        self.pending_cloud.clear()
+        self.pending_decoders.clear()
+        self.last_base = None
+        self.input.restart()
+        return f'{n} tracked frames dropped'
 
     def _health(self) -> tuple:
         """/diagnostics: WARN while the newest pose is not the solver's (no model yet, a failed solve)."""
