@@ -15,10 +15,12 @@ from loopy_msgs_py.conversions.image import image_to_depth, image_to_rgb
 from loopy_msgs_py.datasets import open_dataset
 
 
-def start(name, *ros_args, env, log=None):
-    """The node as its own process; its output goes to a pipe, or to the file ``log`` to watch it running."""
+def start(name, *ros_args, env, log=None, netns=None):
+    """The node as its own process; its output goes to a pipe, or to the file ``log`` to watch it running;
+    ``netns``: inside that network namespace (ip netns exec execs it, so the pid is the node's)."""
     out = open(log, 'w') if log else subprocess.PIPE
-    proc = subprocess.Popen([str(VENV_BIN / name), '--ros-args', *ros_args], env=env,
+    prefix = ['ip', 'netns', 'exec', netns] if netns else []
+    proc = subprocess.Popen([*prefix, str(VENV_BIN / name), '--ros-args', *ros_args], env=env,
                             stdout=out, stderr=subprocess.STDOUT, text=True)
     proc.log_path = log
     LIVE_PROCESSES.append(proc)
