@@ -1,30 +1,10 @@
 #!/usr/bin/env bash
-# Builds tf2_msgs (no wheel carries it) with rosidl from the ROS wheels into the venv, so that nodes can
-# publish /tf and /tf_static with the real type. Skipped when tf2_msgs already imports (a system ROS wins).
+# Builds tf2_msgs (no wheel carries it) from the Jazzy definitions in scripts/tf2_msgs into the venv, so that
+# nodes can publish /tf and /tf_static with the real type (same type hash as upstream). Skipped when
+# tf2_msgs already imports (a system ROS install wins).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 venv="${1:-$root/.venv}"
-py="$venv/bin/python"
-if "$py" -c "import tf2_msgs.msg" 2>/dev/null; then exit 0; fi
-
-# Build-only wheels (cmake modules and generators); pinned to the Jazzy builds of requirements.txt.
-"$py" -m pip install -q -r "$root/scripts/tf2_msgs/build-requirements.txt"
-
-# The wheels' exported CMake targets name the include paths of the machine that built them; point them at
-# this interpreter's headers and numpy's (the generated C extension compiles against them).
-py_inc="$("$py" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')"
-[ -f "$py_inc/Python.h" ] || py_inc="/usr/include/python3.11"
-np_inc="$("$py" -c 'import numpy; print(numpy.get_include())')"
-find "$venv/share" -name '*__rosidl_generator_pyExport.cmake' -print0 | xargs -0 sed -i \
-  -e "s#/opt/python/cp311-cp311/include/python3.11#$py_inc#g" \
-  -e "s#/opt/python/cp311-cp311/lib/python3.11/site-packages/numpy/_core/include#$np_inc#g"
-
-build="$(mktemp -d)"
-trap 'rm -rf "$build"' EXIT
-export AMENT_PREFIX_PATH="$venv" CMAKE_PREFIX_PATH="$venv" PATH="$venv/bin:$PATH"
-gen=(); command -v ninja >/dev/null && gen=(-G Ninja)
-cmake "${gen[@]}" -S "$root/scripts/tf2_msgs" -B "$build" -DCMAKE_INSTALL_PREFIX="$venv" \
-  -DPython3_EXECUTABLE="$py" -DBUILD_TESTING=OFF -DCMAKE_BUILD_TYPE=Release >/dev/null
-cmake --build "$build" -j "$(nproc)" >/dev/null
-cmake --install "$build" >/dev/null
-"$py" -c "import tf2_msgs.msg" && echo "loopy: built tf2_msgs into $venv"
+if "$venv/bin/python" -c "import tf2_msgs.msg" 2>/dev/null; then exit 0; fi
+bash "$root/scripts/build_interfaces.sh" "$root/scripts/tf2_msgs" "$venv" "$venv"
+"$venv/bin/python" -c "import tf2_msgs.msg" && echo "loopy: built tf2_msgs into $venv"

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import LIVE_PROCESSES, VENV_BIN
+from conftest import LIVE_PROCESSES, REPO, VENV_BIN
 from loopy_msgs_py import topics
 from loopy_msgs_py.bags.bag_io import bag_topics, iter_bag, latched_topics, read_bag_frames, write_dataset_bag
 from loopy_msgs_py.conversions.image import image_to_depth, image_to_rgb
@@ -249,3 +249,51 @@ def test_player_streams_a_long_bag_in_bounded_memory(tmp_path, ros_env, small_se
     log = (tmp_path / 'player.log').read_text()
     assert player.returncode == 0 and 'finished: 2000 frames published' in log, log
     assert 0 < peak_kb < 500 * 1024, f'player peak RSS {peak_kb / 1024:.0f} MB'
+
+
+PUBLISH_BLOBS = """
+import sys, time
+import rclpy
+from std_msgs.msg import String
+from loopy_probe_msgs.msg import Blob
+rclpy.init()
+node = rclpy.create_node('blob_talker')
+blob, text = node.create_publisher(Blob, '/test/blob', 10), node.create_publisher(String, '/test/text', 10)
+deadline = time.monotonic() + 60
+while time.monotonic() < deadline and text.get_subscription_count() < 1:
+    rclpy.spin_once(node, timeout_sec=0.1)
+for k in range(5):
+    blob.publish(Blob(payload=[k]))
+    text.publish(String(data=f'text {k}'))
+    time.sleep(0.1)
+time.sleep(1.0)
+"""
+
+
+def test_recorder_skips_a_type_it_cannot_import_and_records_the_rest(tmp_path, ros_env):
+    """A driver's custom message the recorder's environment lacks (here a package built for the talker alone)
+    is one warning, and every other topic is still recorded."""
+    pkg = tmp_path / 'loopy_probe_msgs'
+    (pkg / 'msg').mkdir(parents=True)
+    (pkg / 'msg' / 'Blob.msg').write_text('uint8[] payload\n')
+    (pkg / 'package.xml').write_text(
+        (REPO / 'scripts' / 'tf2_msgs' / 'package.xml').read_text().replace('tf2_msgs', 'loopy_probe_msgs'))
+    (pkg / 'CMakeLists.txt').write_text(
+        'cmake_minimum_required(VERSION 3.5)\nproject(loopy_probe_msgs)\nfind_package(ament_cmake REQUIRED)\n'
+        'find_package(rosidl_default_generators REQUIRED)\n'
+        'rosidl_generate_interfaces(${PROJECT_NAME} "msg/Blob.msg")\nament_package()\n')
+    prefix = tmp_path / 'install'
+    subprocess.run(['bash', str(REPO / 'scripts' / 'build_interfaces.sh'), str(pkg), str(prefix)], check=True,
+                   timeout=600)
+    site = next(prefix.glob('lib/python3*/site-packages'))
+    talker_env = dict(ros_env, PYTHONPATH=f'{site}:{ros_env.get("PYTHONPATH", "")}',
+                      LD_LIBRARY_PATH=f'{prefix / "lib"}:{ros_env.get("LD_LIBRARY_PATH", "")}',
+                      AMENT_PREFIX_PATH=f'{prefix}:{ros_env.get("AMENT_PREFIX_PATH", "")}')
+    rec = start('bag_recorder_node', '-p', f'output:={tmp_path / "rec.mcap"}', env=ros_env)
+    talker = subprocess.run([sys.executable, '-c', PUBLISH_BLOBS], env=talker_env, capture_output=True, text=True,
+                            timeout=120)
+    assert talker.returncode == 0, talker.stderr
+    log = stop(rec)
+    assert bag_topics(tmp_path / 'rec.mcap')['/test/text'][1] == 5, log
+    assert '/test/blob' not in bag_topics(tmp_path / 'rec.mcap')
+    assert log.count('/test/blob: type loopy_probe_msgs/msg/Blob') == 1, log
