@@ -33,6 +33,8 @@ def test_colcon_build_and_run_installed_executable(tmp_path, ros_env, small_bag)
     for pkg in PACKAGES:
         assert (ws / 'install' / pkg / 'share' / pkg / 'package.xml').exists()
         assert (ws / 'install' / pkg / 'share' / 'ament_index' / 'resource_index' / 'packages' / pkg).exists()
+    presets = ws / 'install' / 'loopy_msgs_py' / 'share' / 'loopy_msgs_py' / 'config'
+    assert {p.name for p in presets.glob('*.yaml')} == {'cpu.yaml', 'replica.yaml', 'scannet.yaml', 'tum.yaml'}
     exe = ws / 'install' / 'loopy_msgs_py' / 'lib' / 'loopy_msgs_py' / 'bag_player_node'
     assert exe.exists()
     # what `ros2 run loopy_msgs_py bag_player_node` runs, after sourcing the workspace
@@ -44,10 +46,13 @@ def test_colcon_build_and_run_installed_executable(tmp_path, ros_env, small_bag)
     assert 'finished: 7 frames published' in r.stdout + r.stderr
 
 
-def test_tf2_msgs_built_by_setup_is_the_upstream_type():
+def test_tf2_msgs_built_by_setup_is_the_upstream_type(monkeypatch):
     """scripts/build_tf2_msgs.sh generates tf2_msgs from the Jazzy definitions: the type hash real tf2 nodes
     announce for /tf must be ours, or DDS would not match them."""
     import json
+    import os
+    import sys
+    monkeypatch.setenv('AMENT_PREFIX_PATH', os.environ.get('AMENT_PREFIX_PATH') or sys.prefix)
     from ament_index_python.packages import get_package_share_directory
     from tf2_msgs.msg import TFMessage
     from geometry_msgs.msg import TransformStamped

@@ -1,3 +1,5 @@
+from glob import glob
+
 from setuptools import find_packages, setup
 
 package_name = 'loopy_msgs_py'
@@ -10,6 +12,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        # so that `--params-file install/loopy_msgs_py/share/loopy_msgs_py/config/cpu.yaml` works
+        ('share/' + package_name + '/config', sorted(glob('loopy_msgs_py/config/presets/*.yaml'))),
     ],
     install_requires=['setuptools'],
     zip_safe=False,
