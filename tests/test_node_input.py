@@ -189,3 +189,31 @@ def test_nodes_refuse_unknown_or_mistyped_parameters(tmp_path, ros_env):
         time.sleep(0.2)
     assert ok.poll() is None, log.read_text()
     stop(ok)
+
+
+def test_tracker_parameters_are_described_read_only_or_live(tmp_path, ros_env, rclpy_node):  # noqa: F811
+    """Every parameter has a descriptor; run-time ones take effect through the on-set callback, the rest
+    refuse a change and say they are read-only; a value outside a range is refused."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    tr = TrackerUnderTest(rclpy_node, tmp_path, ros_env)
+    client = AsyncParameterClient(rclpy_node, 'tracker')
+    assert client.wait_for_services(timeout_sec=30)
+
+    def wait(future):
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not future.done():
+            time.sleep(0.05)
+        assert future.done()
+        return future.result()
+    names = ['publish_tf', 'lockstep', 'odom_max_gap_s', 'tracking_iters']
+    described = {d.name: d for d in wait(client.describe_parameters(names)).descriptors}
+    assert not described['publish_tf'].read_only and 'run time' in described['publish_tf'].description
+    assert described['lockstep'].read_only and described['tracking_iters'].read_only
+    assert described['odom_max_gap_s'].floating_point_range[0].to_value == 10.0
+    results = wait(client.set_parameters([Parameter('lockstep', value=False), Parameter('publish_tf', value=False),
+                                          Parameter('odom_max_gap_s', value=50.0)])).results
+    assert not results[0].successful and 'read-only' in results[0].reason
+    assert results[1].successful
+    assert not results[2].successful
+    stop(tr.proc, timeout=60)

@@ -33,7 +33,7 @@ from loopy_msgs_py.conversions.pose import (corrections_to_pose_array, stamp_to_
 from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.graph_reset import offer_graph_reset
 from loopy_msgs_py.node_diagnostics import OK, NodeDiagnostics
-from loopy_msgs_py.node_runtime import declare, parameters_dict, reject_unknown_parameters, run_node
+from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node, settle_parameters
 from loopy_msgs_py.rgbd_input import RGBDInput
 
 from .session import LoopClosureConfig, LoopCloserSession
@@ -59,7 +59,7 @@ class LoopCloserNode(Node):
         self.status_pub = self.create_publisher(DiagnosticArray, topics.relative(topics.LOOP_STATUS), latched)
         self.create_subscription(PoseStamped, topics.relative(topics.TRACKED_FRAMES), self._on_pose, topics.stream_qos())
         self.input = RGBDInput(self, self._on_frame)
-        reject_unknown_parameters(self, LoopClosureConfig.keys())
+        settle_parameters(self, LoopClosureConfig.keys())
         NodeDiagnostics(self, 'loop closure', lambda: (OK, 'running', self.session.status()))
         self.create_timer(0.2, self._poll)
         self.create_service(Trigger, '~/optimize', self._srv_optimize)

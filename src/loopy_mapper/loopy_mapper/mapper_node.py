@@ -35,7 +35,7 @@ from loopy_msgs_py.conversions.pose import (ns_to_stamp, pose_array_to_correctio
 from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.graph_reset import offer_graph_reset
 from loopy_msgs_py.node_diagnostics import OK, WARN, NodeDiagnostics
-from loopy_msgs_py.node_runtime import declare, parameters_dict, reject_unknown_parameters, run_node
+from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node, settle_parameters
 from loopy_msgs_py.rgbd_input import RGBDInput
 
 from .config import SlamConfig, load_preset
@@ -73,7 +73,7 @@ class MapperNode(Node):
         self.create_subscription(PoseStamped, topics.relative(topics.TRACKED_FRAMES), self._on_pose, topics.stream_qos())
         self.create_subscription(PoseArray, topics.relative(topics.CORRECTIONS), self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame, hold=self.max_pending)
-        reject_unknown_parameters(self, SlamConfig.keys())
+        settle_parameters(self, SlamConfig.keys())
         NodeDiagnostics(self, 'mapping', self._health)
         self.create_service(Trigger, '~/finalize', self._srv_finalize)
         self.create_service(Trigger, '~/save_map', self._srv_save)

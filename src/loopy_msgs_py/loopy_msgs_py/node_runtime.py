@@ -102,3 +102,34 @@ def reject_unknown_parameters(node, config_keys: Iterable[str] = ()) -> None:
             return f"'{name}'" + (f" (did you mean '{close[0]}'?)" if close else '')
         raise ValueError(f'{node.get_name()}: unknown parameter {", ".join(hint(n) for n in unknown)}; '
                          'docs/interfaces.md lists every node\'s parameters')
+
+
+def settle_parameters(node, config_keys: Iterable[str] = (), runtime: dict[str, Callable] | None = None) -> None:
+    """The end of a node's start-up: unknown parameters are refused (reject_unknown_parameters), and every
+    parameter gets a descriptor (its type, a description, a range where one exists) and is read-only,
+    except those in ``runtime``, whose callback applies a new value (returning an error text refuses it)."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+    from .parameter_docs import DESCRIPTIONS, RANGES
+    reject_unknown_parameters(node, config_keys)
+    runtime = runtime or {}
+    for name, p in parameters_dict(node).items():
+        if name in ROS_PARAMETERS or p is None:
+            continue
+        desc = ParameterDescriptor(name=name, read_only=name not in runtime,
+                                   description=DESCRIPTIONS.get(name, 'configuration key (docs/interfaces.md)'))
+        lo_hi = RANGES.get(name)
+        if lo_hi is not None and isinstance(p, float):
+            desc.floating_point_range = [FloatingPointRange(from_value=float(lo_hi[0]), to_value=float(lo_hi[1]))]
+        elif lo_hi is not None and isinstance(p, int) and not isinstance(p, bool):
+            desc.integer_range = [IntegerRange(from_value=int(lo_hi[0]), to_value=int(lo_hi[1]), step=0)]
+        node.undeclare_parameter(name)
+        node.declare_parameter(name, p, desc)
+
+    def on_set(params) -> SetParametersResult:
+        for param in params:
+            apply = runtime.get(param.name)
+            error = apply(param.value) if apply is not None else None
+            if error:
+                return SetParametersResult(successful=False, reason=f'{param.name}: {error}')
+        return SetParametersResult(successful=True)
+    node.add_on_set_parameters_callback(on_set)

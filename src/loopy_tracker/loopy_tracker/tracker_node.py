@@ -38,7 +38,7 @@ from loopy_msgs_py.frames import (DEFAULT_BASE_TO_CAMERA, base_pose, camera_star
                                   world_covariance_to_base)
 from loopy_msgs_py.graph_reset import offer_graph_reset
 from loopy_msgs_py.node_diagnostics import OK, WARN, NodeDiagnostics
-from loopy_msgs_py.node_runtime import declare, parameters_dict, reject_unknown_parameters, run_node
+from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node, settle_parameters
 from loopy_msgs_py.rgbd_input import RGBDInput
 
 from .external_odometry import ExternalOdometry
@@ -86,14 +86,16 @@ class TrackerNode(Node):
         self.create_subscription(PoseArray, topics.relative(topics.CORRECTIONS), self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame)
         odom_topic = d('odom_topic', '')
-        self.external = ExternalOdometry(self.T_base_cam, float(d('odom_max_gap_s', 0.2))) if odom_topic else None
+        max_gap = float(d('odom_max_gap_s', 0.2))
+        self.external = ExternalOdometry(self.T_base_cam, max_gap) if odom_topic else None
         if odom_topic:
             self.create_subscription(Odometry, odom_topic, self._on_external_odometry, topics.sensor_qos(50))
         pose_topic = d('initial_pose_topic', '')
         if pose_topic:
             self.create_subscription(PoseWithCovarianceStamped, pose_topic, self._on_initial_pose, topics.latched_qos())
         offer_graph_reset(self, self._reset)
-        reject_unknown_parameters(self, SlamConfig.keys())
+        settle_parameters(self, SlamConfig.keys(), {'publish_tf': self._set_publish_tf,
+                                                   'odom_max_gap_s': self._set_odom_max_gap})
         NodeDiagnostics(self, 'tracking', self._health)
         self.t_track = 0.0
         self.get_logger().info(f'tracking on {self.device}, preset {cfg.preset}, init {cfg.tracking.init}, '
@@ -207,6 +209,19 @@ class TrackerNode(Node):
         if last.fallback and last.fallback != 'odometry mode':
             return WARN, f'frame {last.index}: {last.fallback}', values
         return OK, 'tracking', values
+
+    def _set_publish_tf(self, on: bool) -> str | None:
+        if on and self.tf_pubs is None:
+            self.tf_pubs = self._tf_publishers()
+            return None if self.tf_pubs is not None else 'tf2_msgs is not installed'
+        if not on:
+            self.tf_pubs = None
+        return None
+
+    def _set_odom_max_gap(self, seconds: float) -> str | None:
+        if self.external is not None:
+            self.external.max_gap_ns = int(seconds * 1e9)
+        return None
 
     def _tf_publishers(self):
         """(/tf, /tf_static) publishers with tf2_ros's QoS, or None when tf2_msgs is not installed
