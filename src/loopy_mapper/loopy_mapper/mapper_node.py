@@ -14,13 +14,16 @@ On shutdown it saves what it holds the same way.
 from __future__ import annotations
 
 import json
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 from geometry_msgs.msg import PoseArray, PoseStamped
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
+from rclpy.task import Future
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray
 from std_srvs.srv import Trigger
@@ -64,6 +67,7 @@ class MapperNode(Node):
         self.poses: dict[int, tuple[int, np.ndarray]] = {}     # stamp -> (submap id, T in the submap's frame)
         self.t_map = 0.0
         self.pending_corrections: dict | None = None
+        self.finalizing: threading.Thread | None = None
         latched = topics.latched_qos()
         self.model_pub = self.create_publisher(PointCloud2, topics.relative(topics.ACTIVE_SUBMAP_MODEL), latched)
         self.dec_pub = self.create_publisher(Float32MultiArray, topics.relative(topics.ACTIVE_SUBMAP_DECODERS), latched)
@@ -75,7 +79,8 @@ class MapperNode(Node):
         self.input = RGBDInput(self, self._on_frame, hold=self.max_pending)
         settle_parameters(self, SlamConfig.keys())
         NodeDiagnostics(self, 'mapping', self._health)
-        self.create_service(Trigger, '~/finalize', self._srv_finalize)
+        # its own callback group: the default group stays free while finalize awaits its worker
+        self.create_service(Trigger, '~/finalize', self._srv_finalize, callback_group=MutuallyExclusiveCallbackGroup())
         self.create_service(Trigger, '~/save_map', self._srv_save)
         offer_graph_reset(self, self._reset)
         self.get_logger().info(f'mapping on {device}, preset {cfg.preset}: every {cfg.mapping.every} frames, '
@@ -126,6 +131,9 @@ class MapperNode(Node):
     def run(self, spin_once) -> None:
         while True:
             spin_once(0.02)
+            if self.finalizing is not None:     # the worker holds the session; frames wait
+                time.sleep(0.05)
+                continue
             if self.pending_corrections is not None:
                 self._apply_corrections()
             ready = sorted(set(self.images) & set(self.poses))
@@ -161,7 +169,12 @@ class MapperNode(Node):
         self.map_pub.publish(xyz_rgb_to_cloud(xyz, rgb, self.map_frame, stamp))
 
     # --- services ----------------------------------------------------------------------------------------
-    def _srv_finalize(self, request, response):
+    async def _srv_finalize(self, request, response):
+        """Runs on a worker thread while this coroutine waits, so the executor keeps serving the node (its
+        parameters, diagnostics, incoming frames, which wait) meanwhile; progress is logged per stage."""
+        if self.finalizing is not None:
+            response.success, response.message = False, 'finalize is already running'
+            return response
         # frames that arrived with their pose are mapped first, so finalize sees the whole capture
         while ready := sorted(set(self.images) & set(self.poses)):
             self._process(ready[0])
@@ -169,12 +182,17 @@ class MapperNode(Node):
             response.success, response.message = False, 'nothing mapped yet'
             return response
         self.get_logger().info('finalize: feature fusion, refinement, renders, mesh')
-        threads = torch.get_num_threads()
-        torch.set_num_threads(max(threads, int(self.finalize_threads)))   # tracking is over: use the cores
-        try:
-            mesh, stats, renders, views = self.session.finalize()
-        finally:
-            torch.set_num_threads(threads)
+        done = Future()
+        self.finalizing = threading.Thread(target=self._finalize_worker, args=(done,), name='finalize')
+        self.finalizing.start()
+        await done
+        self.finalizing.join()
+        self.finalizing = None
+        if isinstance(done.result(), Exception):
+            response.success, response.message = False, f'finalize failed: {done.result()!r}'
+            self.get_logger().error(response.message)
+            return response
+        mesh, stats, renders, views = done.result()
         self.mesh = mesh
         self.mesh_pub.publish(mesh_to_marker(np.asarray(mesh.vertices), np.asarray(mesh.triangles),
                                              np.asarray(mesh.vertex_colors), self.map_frame,
@@ -189,6 +207,16 @@ class MapperNode(Node):
         response.success, response.message = True, json.dumps(stats)
         return response
 
+    def _finalize_worker(self, done: Future) -> None:
+        threads = torch.get_num_threads()
+        torch.set_num_threads(max(threads, int(self.finalize_threads)))   # tracking is over: use the cores
+        try:
+            done.set_result(self.session.finalize(lambda text: self.get_logger().info(f'finalize: {text}')))
+        except Exception as exc:  # reported in the service response
+            done.set_result(exc)
+        finally:
+            torch.set_num_threads(threads)
+
     def _srv_save(self, request, response):
         if not self.save_dir or not self.session.submaps.submaps:
             response.success = False
@@ -199,6 +227,8 @@ class MapperNode(Node):
         return response
 
     def _reset(self) -> str:
+        if self.finalizing is not None:
+            return 'refused: finalize is running (reset again once it is done)'
         n = len(self.session.submaps.submaps)
         self.session = MappingSession(self.cfg)
         self.images.clear()
@@ -213,6 +243,10 @@ class MapperNode(Node):
         return out
 
     def finish(self) -> None:
+        if self.finalizing is not None:
+            self.get_logger().info('waiting for finalize to end before saving')
+            self.finalizing.join()
+            self.finalizing = None
         if self.pending_corrections is not None:
             self._apply_corrections()
         s = self.session

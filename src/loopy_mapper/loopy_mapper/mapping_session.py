@@ -93,14 +93,16 @@ class MappingSession:
     def map_pose(self, f: StoredFrame) -> np.ndarray:
         return self.submaps.submaps[f.submap_id].correction @ f.T_local
 
-    def finalize(self) -> tuple:
+    def finalize(self, progress=lambda text: None) -> tuple:
         """Fusion, refinement, depth renders every mesh_every-th frame, the mesh, and colour renders of the
         quality views (psnr_db / ssim / render_depth_l1_m on held-back frames, ``*_mapped`` on mapped ones);
-        returns (mesh, stats, renders, views) with the quality views' renders."""
+        returns (mesh, stats, renders, views) with the quality views' renders. ``progress`` hears each stage."""
         mc = self.cfg.mapping
         t0 = time.monotonic()
         fused, stats = fuse_submaps(self.submaps.submaps)
         stats['fusion_s'] = time.monotonic() - t0
+        progress(f'fused {stats["points_before_fusion"]} -> {stats["points_after_fusion"]} points '
+                 f'({stats["fusion_s"]:.1f} s); refining')
         views = [(f, self.map_pose(f)) for f in self.stored if f.index % mc.mesh_every == 0 and not f.held_back]
         mapped_q = [v for v in views if v[0].index % mc.quality_every == 0]
         held_q = [(f, self.map_pose(f)) for f in self.stored if f.held_back]
@@ -112,6 +114,7 @@ class MappingSession:
         stats['refine_loss'] = refine(fused, self.decoders, self.cfg, keyframes, mc.refine_iters,
                                       np.random.default_rng(self.cfg.seed))
         stats['refine_s'] = time.monotonic() - t0
+        progress(f'refined ({stats["refine_s"]:.1f} s); rendering the quality views')
         t0 = time.monotonic()
         held_r = render_views(fused, self.decoders, self.cfg, held_q)
         mapped_r = render_views(fused, self.decoders, self.cfg, mapped_q)
@@ -121,6 +124,7 @@ class MappingSession:
                      ssim_before_refinement=before.get('ssim', float('nan')), quality_s=time.monotonic() - t0,
                      refine_iters=mc.refine_iters, refine_keyframes=len(keyframes), views=len(views),
                      held_back_views=len(held_q), mapped_views=len(mapped_q))
+        progress(f'quality views rendered ({stats["quality_s"]:.1f} s); meshing {len(views)} depth renders')
         t0 = time.monotonic()
         rendered = {v[0].index: r for v, r in zip(mapped_q, mapped_r)}
         rest = [v for v in views if v[0].index not in rendered]

@@ -1,5 +1,6 @@
-"""~/reset on one node resets the whole graph over DDS: the tracker, mapper and loop closer all start over,
-so frames after the reset start at submap 0 again, and only what came after it is saved."""
+"""The graph's services over DDS: ~/reset on one node resets the whole graph (the tracker, mapper and loop
+closer all start over, so frames after it start at submap 0 again and only they are saved), and the
+mapper's ~/finalize runs without blocking the node (it answers other requests meanwhile)."""
 import json
 import time
 
@@ -14,6 +15,14 @@ def replay(bag, ros_env, log, offset=0.0):
     player = start('bag_player_node', '-p', f'bag:={bag}', '-p', 'rate:=0.0', '-p', 'lockstep:=true',
                    '-p', f'start_offset:={offset}', '-p', 'duration:=0.2', '-p', f'wait_for:={json.dumps(waits)}', env=ros_env, log=log)
     assert player.wait(timeout=300) == 0, log.read_text()
+
+
+def call(node, client, request, timeout=30):
+    future = client.call_async(request)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not future.done():
+        time.sleep(0.05)
+    return future
 
 
 def test_reset_on_the_tracker_resets_mapper_and_loop_closer(tmp_path, ros_env, small_bag, rclpy_node):  # noqa: F811
@@ -51,3 +60,33 @@ def test_reset_on_the_tracker_resets_mapper_and_loop_closer(tmp_path, ros_env, s
     saved = json.loads((tmp_path / 'mapper' / 'submaps.json').read_text())
     assert n == saved['frames'] >= 5 and len(saved['submaps']) == len(second)          # only what came after
     assert 'submaps and their loop edges dropped' in logs['loop_closer'].read_text()
+
+
+def test_finalize_leaves_the_mapper_answering(tmp_path, ros_env, small_bag, rclpy_node):  # noqa: F811
+    from rcl_interfaces.srv import GetParameters
+    from std_srvs.srv import Trigger
+    args = ['--params-file', str(preset_file('cpu')), '-p', 'input_qos:=reliable', '-p', f'output_dir:={tmp_path}']
+    logs = {name: tmp_path / f'{name}.log' for name in ('tracker', 'mapper')}
+    nodes = {'tracker': start('tracker_node', *args, '-p', 'lockstep:=true', env=ros_env, log=logs['tracker']),
+             'mapper': start('mapper_node', *args, env=ros_env, log=logs['mapper'])}
+    waits = [f'{topics.COLOR_IMAGE}=2', f'{topics.TRACKED_FRAMES}=1']
+    player = start('bag_player_node', '-p', f'bag:={small_bag}', '-p', 'rate:=0.0', '-p', 'lockstep:=true',
+                   '-p', f'wait_for:={json.dumps(waits)}', env=ros_env, log=tmp_path / 'player.log')
+    assert player.wait(timeout=300) == 0
+    finalize = rclpy_node.create_client(Trigger, '/mapper/finalize')
+    params = rclpy_node.create_client(GetParameters, '/mapper/get_parameters')
+    assert finalize.wait_for_service(timeout_sec=30) and params.wait_for_service(timeout_sec=30)
+    pending = finalize.call_async(Trigger.Request())
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and 'finalize: fused' not in logs['mapper'].read_text():
+        time.sleep(0.1)
+    answered = call(rclpy_node, params, GetParameters.Request(names=['mesh_every']))
+    assert answered.done() and not pending.done(), logs['mapper'].read_text()[-2000:]   # served mid-finalize
+    deadline = time.monotonic() + 600
+    while time.monotonic() < deadline and not pending.done():
+        time.sleep(0.2)
+    assert pending.done() and pending.result().success, logs['mapper'].read_text()[-2000:]
+    assert json.loads(pending.result().message)['mesh_vertices'] > 0
+    for proc in nodes.values():
+        stop(proc, timeout=120)
+    assert 'finalize: refined' in logs['mapper'].read_text()
