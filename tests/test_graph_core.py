@@ -6,6 +6,7 @@ from scipy.spatial.transform import Rotation
 
 from conftest import BUNDLED_BAG
 from loopy_mapper.config import load_preset
+from loopy_msgs_py.frames import OPTICAL_IN_BASE
 from loopy_mapper.decoders import Decoders, make_decoders
 from loopy_mapper.frame import prepare_frame
 from loopy_mapper.mapping_session import MappingSession
@@ -143,7 +144,11 @@ def test_odometry_prior_recovers_frame_to_frame_motion(bag_frames):
 
 def test_model_alignment_pulls_a_wrong_guess_onto_the_tsdf():
     """Exact renders integrated at their true poses; the next frame, started 2.1 cm and 1.2 deg off, lands on
-    the model to within what a 1 cm TSDF resolves (measured 4.7 mm, 0.17 deg; 2.5 mm at 5 mm voxels)."""
+    the model to within about a voxel of a 1 cm TSDF. The model lives in the first camera's frame, as in the
+    product (so that the map frame a user picks cannot change tracking): there these frames converge 11.1 to
+    11.8 mm and under 0.14 deg off over six offsets. (The 4.7 mm this test once measured was in the room's own
+    world frame, which the product never used; Open3D's result moves with the frame, 4.7 to 12.5 mm over
+    90-degree turns of it.)"""
     from loopy_msgs_py.synthetic.generate import SequenceSpec
     from loopy_msgs_py.synthetic.renderer import RoomRenderer
     from loopy_msgs_py.synthetic.room import build_room
@@ -161,7 +166,7 @@ def test_model_alignment_pulls_a_wrong_guess_onto_the_tsdf():
     off[:3, 3] = [0.015, -0.01, 0.01]
     T = align.align(*frames[-1], gt[-1] @ off, gt[-2], min_fitness=0.3)
     err = np.linalg.inv(gt[-1]) @ T
-    assert np.linalg.norm(err[:3, 3]) < 0.006
+    assert np.linalg.norm(err[:3, 3]) < 0.013
     assert np.degrees(Rotation.from_matrix(err[:3, :3]).magnitude()) < 0.25
     # a frame without depth is not aligned: the caller keeps its guess
     assert align.align(frames[-1][0], np.zeros_like(frames[-1][1]), gt[-1], T, min_fitness=0.3) is None
@@ -183,7 +188,7 @@ def test_tracking_and_mapping_sessions_agree_on_submaps_and_mapped_frames(bag_fr
             sub = mapping.submaps.active
             tracking.model = tracking.make_model(sub.cloud.state(), mapping.decoders.arrays(), sub.id, tf.stamp_ns)
     assert [f.index for f in tracking.frames if f.mapping] == [0, 5]
-    assert tracking.frames[0].new_submap and np.allclose(tracking.frames[0].T_wc, np.eye(4))
+    assert tracking.frames[0].new_submap and np.allclose(tracking.frames[0].T_wc, OPTICAL_IN_BASE)   # z-up map
     assert len(mapping.submaps.submaps) == 1 + sum(f.new_submap for f in tracking.frames[1:])
     xyz, rgb = mapping.map_cloud()
     assert len(xyz) == len(rgb) > 1000 and rgb.dtype == np.uint8

@@ -11,8 +11,9 @@ from loopy_msgs_py.bags.bag_io import bag_topics
 
 def test_run_writes_outputs_and_names_missing_nodes(tmp_path, ros_env, small_bag):
     out = tmp_path / 'out'
+    from test_foxglove_bridge import free_port
     r = run_exe('loopy-slam', 'run', '--bag', str(small_bag), '--preset', 'cpu', '--out', str(out), '--no-finalize',
-                '--domain-id', ros_env['ROS_DOMAIN_ID'], env=ros_env, timeout=900)
+                '--domain-id', ros_env['ROS_DOMAIN_ID'], '--foxglove', str(free_port()), env=ros_env, timeout=900)
     metrics = json.loads((out / 'metrics.json').read_text())
     assert metrics['frames_in'] == 24
     installed = {p.name for p in VENV_BIN.iterdir()}
@@ -25,6 +26,8 @@ def test_run_writes_outputs_and_names_missing_nodes(tmp_path, ros_env, small_bag
     assert rec[topics.GROUND_TRUTH_POSE][1] == 24
     assert topics.COLOR_IMAGE not in rec                        # camera streams are not re-recorded
     assert (out / 'logs' / 'player.log').exists() and (out / 'logs' / 'recorder.log').exists()
+    assert 'foxglove_bridge' in metrics['processes'] and 'Foxglove WebSocket on ws://' in \
+        (out / 'logs' / 'foxglove_bridge.log').read_text()
 
 
 def test_unknown_preset_and_missing_bag(tmp_path, small_bag):

@@ -29,7 +29,8 @@ setup(
             'loopy-generate = loopy_msgs_py.synthetic.cli:main',
             'loopy-slam = loopy_msgs_py.launcher:main',
             'bag_player_node = loopy_msgs_py.bags.player_node:main',
-            'bag_recorder_node = loopy_msgs_py.bags.recorder_node:main'
+            'bag_recorder_node = loopy_msgs_py.bags.recorder_node:main',
+            'foxglove_bridge_node = loopy_msgs_py.foxglove_bridge:main'
         ],
     },
 )

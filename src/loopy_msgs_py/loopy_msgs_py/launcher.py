@@ -141,6 +141,9 @@ def run(a) -> int:
         group.start('recorder', [find_executable('bag_recorder_node'), '--ros-args',
                                             '-p', f'output:={out / "output.mcap"}',
                                             '-p', f'exclude:={json.dumps(CAMERA_TOPICS)}'])
+        if a.foxglove is not None:
+            group.start('foxglove_bridge', [find_executable('foxglove_bridge_node'), '--ros-args',
+                                            '-p', f'port:={a.foxglove}'])
         nodes = []
         for pkg, exe, role, path in present:
             # the player publishes reliably: the nodes' inputs match it, so a replay loses no frame
@@ -298,6 +301,8 @@ def main(argv=None) -> int:
                    help="tracker_node's tracking_mode: the motion prior refined by the solver, or the prior alone "
                         '(default: the preset\'s)')
     r.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or 0)')
+    r.add_argument('--foxglove', type=int, nargs='?', const=8765, default=None, metavar='PORT',
+                   help='also serve the live output to the Foxglove app on ws://127.0.0.1:PORT (default 8765)')
     r.add_argument('--no-finalize', action='store_true', help='skip fusion, refinement and the mesh at the end')
     r.add_argument('--finalize-timeout', type=float, default=1800.0, help='seconds the mapper may take to finalize')
     r.add_argument('--max-respawns', type=int, default=3, help='restarts allowed for the loop closer')

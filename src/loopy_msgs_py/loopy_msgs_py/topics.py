@@ -87,3 +87,13 @@ def qos_by_name(name: str) -> QoSProfile:
     if name not in table:
         raise ValueError(f"unknown QoS '{name}', expected one of {sorted(table)}")
     return table[name]()
+
+
+def matching_qos(publisher_infos) -> QoSProfile:
+    """A subscription that matches every publisher of a topic (rclpy TopicEndpointInfo list): best effort if
+    any publisher is, transient local if all are, so latched topics are caught and best-effort streams match."""
+    best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in publisher_infos)
+    latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in publisher_infos)
+    return QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
+                      reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)

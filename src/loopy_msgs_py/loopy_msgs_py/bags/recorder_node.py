@@ -4,14 +4,14 @@ Topics are discovered as they appear; each subscription copies its publishers' Q
 publisher is best effort, transient local if all are) so latched topics are caught and best-effort
 streams still match, and the publishers' profiles are stored as rosbag2's offered_qos_profiles, so the
 player replays latched topics latched. Messages are stored as received CDR bytes, stamped with receive
-time. A topic whose type this process cannot import (e.g. tf2_msgs where only the ROS wheels are installed)
-is skipped with one warning.
+time. A topic whose type this process cannot import (a driver's custom message) is skipped with one warning.
 """
 from __future__ import annotations
 
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 
+from .. import topics
 from ..node_runtime import run_node
 from .bag_io import TYPESTORE, BagWriter, get_message, offered_qos
 
@@ -45,12 +45,7 @@ class BagRecorder(Node):
         infos = self.get_publishers_info_by_topic(topic)
         if not infos:
             return None
-        best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos)
-        latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
-        return (QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
-                           reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE),
-                tuple(offered_qos(i.qos_profile) for i in infos))
+        return topics.matching_qos(infos), tuple(offered_qos(i.qos_profile) for i in infos)
 
     def _skip(self, topic: str, why: str) -> None:
         if topic not in self._warned:
