@@ -5,6 +5,7 @@ import sys
 
 from conftest import run_exe
 from loopy_msgs_py.evaluation.trajectory_metrics import read_tum_trajectory
+from loopy_msgs_py.frames import OPTICAL_IN_BASE
 
 
 def test_loopy_offline_writes_trajectory_map_mesh_renders_and_metrics(tmp_path, small_bag):
@@ -20,7 +21,7 @@ def test_loopy_offline_writes_trajectory_map_mesh_renders_and_metrics(tmp_path, 
     rows = (out / 'tracking.csv').read_text().splitlines()[2:]          # the header, then frame 0 (the start)
     assert len(rows) == 11 and all(r.split(',')[5] == '3' for r in rows)  # the solver ran on every later frame
     stamps, poses = read_tum_trajectory(out / 'trajectory.txt')
-    assert len(stamps) == 12 and abs(poses[0] - __import__('numpy').eye(4)).max() < 1e-9   # starts at identity
+    assert len(stamps) == 12 and abs(poses[0] - OPTICAL_IN_BASE).max() < 1e-9   # the base starts at the identity
     assert {p.name for p in (out / 'renders').iterdir()} == {
         '00000_color.png', '00000_depth.png', '00000_input.png', '00010_color.png', '00010_depth.png',
         '00010_input.png'}
