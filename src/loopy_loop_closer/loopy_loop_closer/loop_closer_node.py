@@ -57,7 +57,8 @@ class LoopCloserNode(Node):
         self.corr_pub = self.create_publisher(PoseArray, topics.relative(topics.CORRECTIONS), latched)
         self.marker_pub = self.create_publisher(MarkerArray, topics.relative(topics.LOOP_MARKERS), latched)
         self.status_pub = self.create_publisher(DiagnosticArray, topics.relative(topics.LOOP_STATUS), latched)
-        self.create_subscription(PoseStamped, topics.relative(topics.TRACKED_FRAMES), self._on_pose, topics.stream_qos())
+        self.create_subscription(PoseStamped, topics.relative(topics.TRACKED_FRAMES), self._on_pose,
+                                 topics.stream_qos())
         self.input = RGBDInput(self, self._on_frame)
         settle_parameters(self, LoopClosureConfig.keys())
         NodeDiagnostics(self, 'loop closure', lambda: (OK, 'running', self.session.status()))

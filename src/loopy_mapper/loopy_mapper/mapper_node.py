@@ -74,7 +74,8 @@ class MapperNode(Node):
         self.submap_pub = self.create_publisher(PointCloud2, topics.relative(topics.SUBMAP_CLOUDS), latched)
         self.map_pub = self.create_publisher(PointCloud2, topics.relative(topics.MAP_CLOUD), latched)
         self.mesh_pub = self.create_publisher(Marker, topics.relative(topics.MESH), latched)
-        self.create_subscription(PoseStamped, topics.relative(topics.TRACKED_FRAMES), self._on_pose, topics.stream_qos())
+        self.create_subscription(PoseStamped, topics.relative(topics.TRACKED_FRAMES), self._on_pose,
+                                 topics.stream_qos())
         self.create_subscription(PoseArray, topics.relative(topics.CORRECTIONS), self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame, hold=self.max_pending)
         settle_parameters(self, SlamConfig.keys())

@@ -18,8 +18,8 @@ import time
 from collections import deque
 from pathlib import Path
 
-import torch
 import numpy as np
+import torch
 from geometry_msgs.msg import PoseArray, PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path as PathMsg
 from rclpy.node import Node
@@ -80,9 +80,12 @@ class TrackerNode(Node):
         self.path_pub = self.create_publisher(PathMsg, topics.relative(topics.PATH), latched)
         self.kf_pub = self.create_publisher(PoseStamped, topics.relative(topics.KEYFRAMES), topics.stream_qos())
         self.local_pub = self.create_publisher(PoseStamped, topics.relative(topics.TRACKED_FRAMES), topics.stream_qos())
-        self.ack_pub = self.create_publisher(Header, d('ack_topic', topics.relative(topics.PLAYER_ACK)), topics.stream_qos())
-        self.create_subscription(PointCloud2, topics.relative(topics.ACTIVE_SUBMAP_MODEL), self._on_model_cloud, latched)
-        self.create_subscription(Float32MultiArray, topics.relative(topics.ACTIVE_SUBMAP_DECODERS), self._on_decoders, latched)
+        self.ack_pub = self.create_publisher(Header, d('ack_topic', topics.relative(topics.PLAYER_ACK)),
+                                             topics.stream_qos())
+        self.create_subscription(PointCloud2, topics.relative(topics.ACTIVE_SUBMAP_MODEL), self._on_model_cloud,
+                                 latched)
+        self.create_subscription(Float32MultiArray, topics.relative(topics.ACTIVE_SUBMAP_DECODERS),
+                                 self._on_decoders, latched)
         self.create_subscription(PoseArray, topics.relative(topics.CORRECTIONS), self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame)
         odom_topic = d('odom_topic', '')
@@ -234,7 +237,8 @@ class TrackerNode(Node):
         from rclpy.qos import DurabilityPolicy, QoSProfile
         static = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.static_sent = False
-        return TFMessage, self.create_publisher(TFMessage, '/tf', 100), self.create_publisher(TFMessage, '/tf_static', static)
+        return (TFMessage, self.create_publisher(TFMessage, '/tf', 100),
+                self.create_publisher(TFMessage, '/tf_static', static))
 
     def _publish_tf(self, f, stamp, camera_frame: str) -> None:
         """map -> odom (the active submap's correction), odom -> base, map -> submap_<id> for every submap so
