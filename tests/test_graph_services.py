@@ -17,7 +17,7 @@ def replay(bag, ros_env, log, offset=0.0):
     assert player.wait(timeout=300) == 0, log.read_text()
 
 
-def call(node, client, request, timeout=30):
+def call(client, request, timeout=30):
     future = client.call_async(request)
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and not future.done():
@@ -40,11 +40,9 @@ def test_reset_on_the_tracker_resets_mapper_and_loop_closer(tmp_path, ros_env, s
     first = list(keyframes)
     client = rclpy_node.create_client(Trigger, '/tracker/reset')
     assert client.wait_for_service(timeout_sec=30)
-    future = client.call_async(Trigger.Request())
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline and not future.done():
-        time.sleep(0.1)
+    future = call(client, Trigger.Request())
     assert future.done() and future.result().success
+    deadline = time.monotonic() + 30
     while time.monotonic() < deadline and not all('graph reset' in log.read_text() for log in logs.values()):
         time.sleep(0.2)
     assert all('graph reset' in log.read_text() for log in logs.values()), {k: v.read_text()[-500:] for k, v in logs.items()}
@@ -80,7 +78,7 @@ def test_finalize_leaves_the_mapper_answering(tmp_path, ros_env, small_bag, rclp
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and 'finalize: fused' not in logs['mapper'].read_text():
         time.sleep(0.1)
-    answered = call(rclpy_node, params, GetParameters.Request(names=['mesh_every']))
+    answered = call(params, GetParameters.Request(names=['mesh_every']))
     assert answered.done() and not pending.done(), logs['mapper'].read_text()[-2000:]   # served mid-finalize
     deadline = time.monotonic() + 600
     while time.monotonic() < deadline and not pending.done():

@@ -38,9 +38,9 @@ class ExternalOdometry:
         if stamp_ns >= self.stamps[-1]:
             return self.poses[-1].copy() if stamp_ns - self.stamps[-1] <= self.max_gap_ns else None
         i = bisect_left(self.stamps, stamp_ns)
-        t1, t0 = self.stamps[i], self.stamps[i - 1] if i else self.stamps[i]
-        if t1 == stamp_ns:
+        if self.stamps[i] == stamp_ns:
             return self.poses[i].copy()
+        t0, t1 = self.stamps[i - 1], self.stamps[i]          # i >= 1: stamps[0] < stamp_ns < stamps[-1]
         if t1 - t0 > self.max_gap_ns:
             return None
         a, b = self.poses[i - 1], self.poses[i]
