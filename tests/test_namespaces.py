@@ -18,8 +18,9 @@ def test_two_namespaced_graphs_run_side_by_side(tmp_path, ros_env, small_bag, rc
     from sensor_msgs.msg import PointCloud2
     poses = {ns: [] for ns in FRAMES}
     models = {ns: 0 for ns in FRAMES}
+    pose_subs = {}
     for ns in FRAMES:
-        rclpy_node.create_subscription(PoseStamped, ns + topics.POSE,
+        pose_subs[ns] = rclpy_node.create_subscription(PoseStamped, ns + topics.POSE,
                                        lambda m, ns=ns: poses[ns].append(stamp_to_ns(m.header.stamp)), topics.bag_qos())
         rclpy_node.create_subscription(PointCloud2, ns + topics.ACTIVE_SUBMAP_MODEL,
                                        lambda m, ns=ns: models.__setitem__(ns, models[ns] + 1), topics.latched_qos())
@@ -30,6 +31,10 @@ def test_two_namespaced_graphs_run_side_by_side(tmp_path, ros_env, small_bag, rc
         procs[ns] = [start('tracker_node', *args, '-p', 'lockstep:=true', '-p', 'publish_tf:=false', env=ros_env,
                            log=tmp_path / f'{ns.strip("/")}_tracker.log'),
                      start('mapper_node', *args, env=ros_env, log=tmp_path / f'{ns.strip("/")}_mapper.log')]
+    # the pose stream is volatile: replay only once each tracker's publisher has matched this probe
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and min(sub.get_publisher_count() for sub in pose_subs.values()) < 1:
+        time.sleep(0.1)
     players = {}
     for ns, (offset, duration) in FRAMES.items():
         waits = [f'{ns}{topics.COLOR_IMAGE}=2', f'{ns}{topics.TRACKED_FRAMES}=1', f'{ns}{topics.POSE}=1']
