@@ -106,3 +106,23 @@ def test_mesh_from_renders_of_a_flat_wall_sits_on_it():
     renders = [(depth, np.full((48, 64, 3), 200, np.uint8), np.ones((48, 64), bool))] * 3
     z = np.asarray(mesh_from_depth(renders, views, 0.02).vertices)[:, 2]
     assert len(z) > 100 and abs(np.median(z) - 2.0) < 1e-3
+
+
+def test_depth_dropouts_render_at_the_surface_around_them(mapped_session):
+    """A pixel without observed depth centres its band on its nearest observed pixel, so scattered dropouts
+    (a Kinect's) render the surface around them; centred on the frame's median depth they rendered black."""
+    s = mapped_session
+    if s.final is None:
+        s.finalize()
+    f, T = next((f, s.map_pose(f)) for f in s.stored if not f.held_back)
+    full = render_views(s.final, s.decoders, s.cfg, [(f, T)])[0]
+    holes = np.zeros(f.depth.shape, bool)
+    holes[::7, ::5] = True                                    # 3 % of the pixels, scattered
+    holes &= full[2]
+    dropped = StoredFrame(f.index, f.rgb, np.where(holes, 0.0, f.depth).astype(np.float32), f.intrinsics,
+                          f.submap_id, f.T_local)
+    depth, color, valid = render_views(s.final, s.decoders, s.cfg, [(dropped, T)])[0]
+    assert holes.sum() > 100 and valid[holes].mean() > 0.97
+    assert np.median(np.abs(depth[holes] - full[0][holes])) < 0.01
+    diff = np.abs(color[holes].astype(int) - full[1][holes].astype(int)).mean()
+    assert diff < 8, diff

@@ -81,6 +81,8 @@ def check_end_of_capture(out, m, expected=EXPECTED):
     assert m['f1_1cm_culled'] >= expected['f1_1cm_culled'] - expected['f1_tolerance']
     assert m['f1_1cm_culled'] > m['f1_1cm']                              # the unseen GT surfaces are culled
     assert m['depth_l1_m'] <= expected['depth_l1_m'] + expected['depth_l1_tolerance_m']
+    assert m['psnr_db'] >= expected['psnr_db'] - expected['psnr_tolerance_db']
+    assert m['render_depth_l1_m'] <= expected['render_depth_l1_m'] + expected['render_depth_l1_tolerance_m']
 
 
 def check_no_loop_closure(with_lc, no_lc, expected=EXPECTED):

@@ -80,19 +80,22 @@ def model_point_bytes(cloud: NeuralPointCloud) -> int:
 
 def refine(cloud: NeuralPointCloud, decoders: Decoders, cfg: SlamConfig, keyframes: list[tuple], iters: int,
            rng: np.random.Generator) -> float:
-    """The paper's final refinement: geometry and colour features over all global keyframes, decoders fixed."""
+    """The paper's final refinement: geometry and colour features over all global keyframes, decoders fixed.
+    Its ray pool covers each keyframe densely (``refine_rays_per_view``): a pool of a mapping step's size
+    spread over every keyframe let the features fit a few hundred rays per view and blur between them
+    (docs/deviations.md 30)."""
     mapper = Mapper(cfg, decoders, cloud)
     mapper.rng = rng
     window = [Keyframe(prepare_frame(f.rgb, f.depth, f.intrinsics, cfg.points, cfg.device), T, f.index)
               for f, T in keyframes]
     with torch.enable_grad():
-        return mapper.optimize(window, iters, fixed_decoders=True)
+        return mapper.optimize(window, iters, fixed_decoders=True, rays_per_frame=cfg.mapping.refine_rays_per_view)
 
 
 def render_views(cloud: NeuralPointCloud, decoders: Decoders, cfg: SlamConfig, views: list[tuple],
                  with_color: bool = True):
     """(depth, colour or None, valid) of the model at each (frame, T_map) view; samples centre on the frame's
-    depth as in Point-SLAM (the fallback band where it has none)."""
+    depth as in Point-SLAM (the nearest observed depth where it has none)."""
     out = []
     for f, T in views:
         pf = prepare_frame(f.rgb, f.depth, f.intrinsics, cfg.points, cfg.device)
@@ -101,15 +104,18 @@ def render_views(cloud: NeuralPointCloud, decoders: Decoders, cfg: SlamConfig, v
 
 
 def image_quality(renders, views, suffix: str = '') -> dict:
-    """Mean PSNR / SSIM of the rendered colour, and the mean |rendered - observed| depth over pixels where
-    both exist (``render_depth_l1_m``: the model's own depth, unlike the mesh-based ``depth_l1_m``)."""
+    """Mean PSNR / SSIM of the rendered colour (``psnr_db_observed``: PSNR over the pixels with observed
+    depth, the ones a depth-guided render can place), and the mean |rendered - observed| depth over pixels
+    where both exist (``render_depth_l1_m``: the model's own depth, unlike the mesh-based ``depth_l1_m``)."""
     if not views:
         return {}
     p = [psnr(c, f.rgb) for (_, c, _), (f, _) in zip(renders, views)]
+    p_obs = [psnr(c, f.rgb, f.depth > 0) for (_, c, _), (f, _) in zip(renders, views) if (f.depth > 0).any()]
     s = [ssim(c, f.rgb) for (_, c, _), (f, _) in zip(renders, views)]
     d = [float(np.abs(r - f.depth)[v & (f.depth > 0)].mean()) for (r, _, v), (f, _) in zip(renders, views)
          if (v & (f.depth > 0)).any()]
-    return {'psnr_db' + suffix: float(np.mean(p)), 'ssim' + suffix: float(np.mean(s)),
+    return {'psnr_db' + suffix: float(np.mean(p)), 'psnr_db_observed' + suffix: float(np.mean(p_obs)) if p_obs
+            else float('nan'), 'ssim' + suffix: float(np.mean(s)),
             'render_depth_l1_m' + suffix: float(np.mean(d)) if d else float('nan')}
 
 

@@ -164,13 +164,15 @@ class Mapper:
             self.keyframes.append(current)
         return {'points_added': added, 'points': len(self.cloud), 'window': len(window), 'loss': loss}
 
-    def optimize(self, window: list[Keyframe], iters: int, fixed_decoders: bool = False) -> float:
+    def optimize(self, window: list[Keyframe], iters: int, fixed_decoders: bool = False,
+                 rays_per_frame: int | None = None) -> float:
         """Eq. 4 over ``window``; ``fixed_decoders`` optimises only the point features (the final refinement,
-        with the colour decoder and the encodings held)."""
+        with the colour decoder and the encodings held). The ray pool holds ``rays_per_frame`` rays of each
+        window frame (default: pool_factor times the pixels of an iteration, shared by the window)."""
         cfg, mc = self.cfg, self.cfg.mapping
         if iters <= 0 or len(self.cloud) == 0:
             return float('nan')
-        per_frame = max(1, mc.pool_factor * mc.pixels // len(window))
+        per_frame = rays_per_frame or max(1, mc.pool_factor * mc.pixels // len(window))
         pool = RayPool(self.cloud, window, per_frame, cfg, self.rng)
         rays_ok = torch.nonzero(pool.ray_valid).squeeze(1)
         if len(rays_ok) == 0:

@@ -7,6 +7,7 @@ from typing import Callable
 
 import numpy as np
 import torch
+from scipy.ndimage import distance_transform_edt
 
 from .config import RenderConfig
 from .decoders import Decoders
@@ -88,16 +89,28 @@ def render_rays(cloud: NeuralPointCloud, decoders: Decoders, origins: torch.Tens
     return res
 
 
+def band_centres(frame) -> torch.Tensor:
+    """The observed depth, with each pixel that has none given its nearest observed pixel's depth (a camera's
+    dropouts are mostly single pixels and thin edges on a surface that is seen around them); 1 m where the
+    frame has no depth at all."""
+    h, w = frame.intrinsics.height, frame.intrinsics.width
+    depth = frame.depth.reshape(h, w).cpu().numpy()
+    missing = depth <= 0
+    if missing.all():
+        return torch.ones(h * w, dtype=frame.depth.dtype, device=frame.depth.device)
+    if missing.any():
+        _, (iy, ix) = distance_transform_edt(missing, return_indices=True)
+        depth = depth[iy, ix]
+    return torch.from_numpy(np.ascontiguousarray(depth.reshape(-1))).to(frame.depth.device)
+
+
 def render_frame(cloud: NeuralPointCloud, decoders: Decoders, frame, T_wc: np.ndarray, cfg: RenderConfig,
                  k: int = 8, min_neighbors: int = 2, chunk: int = 20000,
                  with_color: bool = True) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """Full-image depth (m), colour (uint8; None without ``with_color``) and ray validity; pixels without
-    observed depth use the frame's median depth as their band centre (the fallback band)."""
+    observed depth centre their band on the nearest observed pixel's depth (``band_centres``)."""
     with torch.no_grad():
-        depth_obs = frame.depth.clone()
-        valid_obs = depth_obs > 0
-        fallback = depth_obs[valid_obs].median() if valid_obs.any() else torch.tensor(1.0)
-        depth_obs[~valid_obs] = fallback
+        depth_obs = band_centres(frame)
         R = torch.as_tensor(T_wc[:3, :3], dtype=torch.float32, device=depth_obs.device)
         t = torch.as_tensor(T_wc[:3, 3], dtype=torch.float32, device=depth_obs.device)
         dirs = frame.dirs_cam @ R.T

@@ -12,10 +12,10 @@ from .trajectory_metrics import evaluate_trajectory, read_tum_trajectory
 TRAJECTORY_KEYS = ('ate_rmse_m', 'sim3_scale', 'ate_rmse_sim3_m', 'rpe_trans_rmse_m', 'rpe_rot_rmse_deg')
 MESH_KEYS = ('f1_1cm', 'precision_1cm', 'recall_1cm', 'accuracy_m', 'completion_m')
 CULL_VIEWS = 100    # GT poses, evenly over the sequence, that decide which GT surfaces were seen
-FINALIZE_KEYS = ('points_before_fusion', 'points_after_fusion', 'model_bytes', 'psnr_db', 'ssim', 'render_depth_l1_m',
-                 'psnr_db_mapped', 'ssim_mapped', 'render_depth_l1_m_mapped', 'psnr_db_before_refinement',
-                 'ssim_before_refinement', 'held_back_views', 'finalize_s', 'fusion_s', 'refine_s', 'quality_s',
-                 'mesh_s')
+FINALIZE_KEYS = ('points_before_fusion', 'points_after_fusion', 'model_bytes', 'psnr_db', 'psnr_db_observed', 'ssim',
+                 'render_depth_l1_m', 'psnr_db_mapped', 'psnr_db_observed_mapped', 'ssim_mapped',
+                 'render_depth_l1_m_mapped', 'psnr_db_before_refinement', 'ssim_before_refinement',
+                 'held_back_views', 'finalize_s', 'fusion_s', 'refine_s', 'quality_s', 'mesh_s')
 
 
 def finalize_metrics(stats: dict) -> dict:
