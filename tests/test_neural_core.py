@@ -193,3 +193,43 @@ def test_decoders_round_trip_as_typed_arrays(tmp_path):
     x, f = torch.randn(10, 3), torch.randn(10, 32)
     assert torch.equal(a.occupancy_logit(x, f), b.occupancy_logit(x, f)) and torch.equal(a.rgb(x, f), b.rgb(x, f))
     assert (tmp_path / 'd.safetensors').read_bytes()[8:9] == b'{'     # a JSON header, not a pickle
+
+
+@pytest.mark.parametrize('tilt_deg, bound_m', [(0.0, 1e-3), (30.0, 2.5e-3)])
+def test_rendered_depth_of_a_mapped_wall_is_unbiased(tilt_deg, bound_m):
+    """A scale bias would show here first (issue 10): a textured wall with Kinect-like noise, mapped from two
+    views at their true poses and rendered from a third, renders its true depth without bias in the median.
+    Facing the camera: within 1 mm. Tilted 30 deg it renders 1.5 to 1.6 mm short (measured; the 1 mm aim
+    is missed there, docs/deviations.md 30), bounded at 2.5 mm so that a larger bias shows."""
+    from loopy_mapper.rendering import render_frame
+    from loopy_msgs_py.camera_model import Intrinsics
+    from loopy_msgs_py.synthetic.noise import kinect_depth_noise
+    torch.manual_seed(0)
+    cfg = load_preset('cpu')
+    intr = Intrinsics(160, 120, 138.5, 138.5, 79.5, 59.5)
+    rng = np.random.default_rng(0)
+    rgb = (rng.uniform(0, 1, (30, 40, 3)) * 255).astype(np.uint8).repeat(4, 0).repeat(4, 1)
+    n = np.array([np.sin(np.radians(tilt_deg)), 0.0, np.cos(np.radians(tilt_deg))])
+
+    def wall_depth(T):
+        rays = intr.pixel_rays(np.float64).reshape(-1, 3) @ T[:3, :3].T
+        return ((2.0 - n @ T[:3, 3]) / (rays @ n)).reshape(intr.height, intr.width).astype(np.float32)
+
+    def pose(x, y, z):
+        T = np.eye(4)
+        T[:3, 3] = (x, y, z)
+        return T
+
+    dec = make_decoders(cfg.points.feature_dim, 0, 'cpu', color_hidden=cfg.points.color_hidden)
+    mapper = Mapper(cfg, dec)
+    for k, T in enumerate([pose(0, 0, 0), pose(-0.05, 0.02, 0)]):
+        depth = kinect_depth_noise(wall_depth(T), np.ones((intr.height, intr.width)), rng)
+        mapper.map(prepare_frame(rgb, depth, intr, cfg.points), T, k, iters=200 if k == 0 else 30, is_keyframe=True)
+    T = pose(0.04, -0.02, -0.1)
+    truth = wall_depth(T)
+    observed = kinect_depth_noise(truth, np.ones_like(truth), rng)
+    depth, _, valid = render_frame(mapper.cloud, dec, prepare_frame(rgb, observed, intr, cfg.points), T, cfg.render,
+                                   with_color=False)
+    residual = (depth - truth)[valid]
+    assert valid.mean() > 0.95
+    assert abs(np.median(residual)) < bound_m, np.median(residual)
