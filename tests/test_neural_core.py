@@ -195,12 +195,12 @@ def test_decoders_round_trip_as_typed_arrays(tmp_path):
     assert (tmp_path / 'd.safetensors').read_bytes()[8:9] == b'{'     # a JSON header, not a pickle
 
 
-@pytest.mark.parametrize('tilt_deg, bound_m', [(0.0, 1e-3), (30.0, 2.5e-3)])
-def test_rendered_depth_of_a_mapped_wall_is_unbiased(tilt_deg, bound_m):
+@pytest.mark.parametrize('tilt_deg', [0.0, 30.0])
+def test_rendered_depth_of_a_mapped_wall_is_unbiased(tilt_deg):
     """A scale bias would show here first (issue 10): a textured wall with Kinect-like noise, mapped from two
-    views at their true poses and rendered from a third, renders its true depth without bias in the median.
-    Facing the camera: within 1 mm. Tilted 30 deg it renders 1.5 to 1.6 mm short (measured; the 1 mm aim
-    is missed there, docs/deviations.md 30), bounded at 2.5 mm so that a larger bias shows."""
+    views at their true poses and rendered from a third, renders its true depth to 1 mm in the median
+    (measured +0.01 mm facing the camera and -0.46 mm tilted 30 deg; -0.19 and -1.56 mm before the
+    composite was normalised, docs/deviations.md 31)."""
     from loopy_mapper.rendering import render_frame
     from loopy_msgs_py.camera_model import Intrinsics
     from loopy_msgs_py.synthetic.noise import kinect_depth_noise
@@ -232,4 +232,4 @@ def test_rendered_depth_of_a_mapped_wall_is_unbiased(tilt_deg, bound_m):
                                    with_color=False)
     residual = (depth - truth)[valid]
     assert valid.mean() > 0.95
-    assert abs(np.median(residual)) < bound_m, np.median(residual)
+    assert abs(np.median(residual)) < 1e-3, np.median(residual)
