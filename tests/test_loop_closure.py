@@ -88,7 +88,7 @@ def test_registration_recovers_a_known_drift_between_two_submap_surfaces(room):
 
 
 def test_a_loop_whose_ransac_rotation_disagrees_with_the_estimate_skips_icp(room):
-    """The plausibility rule (deviation 20) is applied to RANSAC's result before ICP, its costly part: with
+    """The plausibility rule (deviation 24) is applied to RANSAC's result before ICP, its costly part: with
     corrections that predict a 60 deg turn between the submaps, the registration is counted implausible
     and no edge comes back; with corrections that agree, the same pair gives its edge."""
     from loopy_loop_closer.session import LoopCloserSession, LoopClosureConfig, SubmapRecord

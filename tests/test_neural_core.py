@@ -200,7 +200,7 @@ def test_rendered_depth_of_a_mapped_wall_is_unbiased(tilt_deg):
     """A scale bias would show here first (issue 10): a textured wall with Kinect-like noise, mapped from two
     views at their true poses and rendered from a third, renders its true depth to 1 mm in the median
     (measured +0.01 mm facing the camera and -0.46 mm tilted 30 deg; -0.19 and -1.56 mm before the
-    composite was normalised, docs/deviations.md 31)."""
+    composite was normalised, docs/deviations.md 29)."""
     from loopy_mapper.rendering import render_frame
     from loopy_msgs_py.camera_model import Intrinsics
     from loopy_msgs_py.synthetic.noise import kinect_depth_noise

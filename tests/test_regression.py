@@ -33,7 +33,7 @@ def run_graph(tmp_path_factory, name, *extra, bag=BUNDLED_BAG, preset='cpu'):
 
 def run_offline(tmp_path_factory, name, *extra):
     out = tmp_path_factory.mktemp(name) / 'run'
-    # one thread, as the graph pins its tracker (deviation 24): Open3D's parallel sums would not repeat, and on
+    # one thread, as the graph pins its tracker (deviation 15): Open3D's parallel sums would not repeat, and on
     # 2 threads two runs gave ATE 2.88 and 4.02 cm; on one, two runs agree to the bit (2.49 cm, as the graph)
     run_exe('loopy-offline', str(BUNDLED_BAG), '--preset', 'cpu', '--out', str(out), '--deterministic',
             '--render-every', '0', '--device', 'cpu', '--threads', '1', *extra, timeout=2400)

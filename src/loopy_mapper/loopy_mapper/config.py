@@ -86,7 +86,7 @@ class MappingConfig:
     # end of capture (the paper gives no numbers for the refinement: a window of all global keyframes and
     # more iterations than a mapping step, here the first frame's budget)
     refine_iters: int = 1500
-    refine_rays_per_view: int = 8000  # rays of each keyframe in the refinement's pool (deviation 30)
+    refine_rays_per_view: int = 8000  # rays of each keyframe in the refinement's pool (deviation 28)
     mesh_voxel: float = 0.01         # m, TSDF fusion of the final renders
     mesh_every: int = 5              # render the depth of every Nth frame of the trajectory for the mesh
     quality_every: int = 10          # frames per render-quality pair: one mapped view, one held-back frame

@@ -78,18 +78,22 @@ def model_point_bytes(cloud: NeuralPointCloud) -> int:
     return 4 * (3 + 1 + 2 * cloud.feature_dim)
 
 
+REFINE_POOL_MAX_RAYS = 400_000   # about 0.5 GB of neighbour tables; long runs share it among their keyframes
+
+
 def refine(cloud: NeuralPointCloud, decoders: Decoders, cfg: SlamConfig, keyframes: list[tuple], iters: int,
            rng: np.random.Generator) -> float:
     """The paper's final refinement: geometry and colour features over all global keyframes, decoders fixed.
     Its ray pool covers each keyframe densely (``refine_rays_per_view``): a pool of a mapping step's size
     spread over every keyframe let the features fit a few hundred rays per view and blur between them
-    (docs/deviations.md 30)."""
+    (docs/deviations.md 28)."""
     mapper = Mapper(cfg, decoders, cloud)
     mapper.rng = rng
     window = [Keyframe(prepare_frame(f.rgb, f.depth, f.intrinsics, cfg.points, cfg.device), T, f.index)
               for f, T in keyframes]
+    per_view = max(1, min(cfg.mapping.refine_rays_per_view, REFINE_POOL_MAX_RAYS // max(len(window), 1)))
     with torch.enable_grad():
-        return mapper.optimize(window, iters, fixed_decoders=True, rays_per_frame=cfg.mapping.refine_rays_per_view)
+        return mapper.optimize(window, iters, fixed_decoders=True, rays_per_frame=per_view)
 
 
 def render_views(cloud: NeuralPointCloud, decoders: Decoders, cfg: SlamConfig, views: list[tuple],
@@ -121,7 +125,7 @@ def image_quality(renders, views, suffix: str = '') -> dict:
 
 def mesh_from_depth(renders, views, voxel: float, truncation_voxels: float = 4.0) -> o3d.geometry.TriangleMesh:
     """TSDF fusion of rendered depth, marching cubes; rays without neighbours are left out. The grid needs a
-    colour attribute (deviation 18); the vertices are coloured afterwards by ``color_vertices``."""
+    colour attribute (deviation 22); the vertices are coloured afterwards by ``color_vertices``."""
     volume = TSDFVolume(voxel, truncation_voxels * voxel, block_count=2000)
     for (depth, _, valid), (f, T) in zip(renders, views):
         grey = np.full((*depth.shape, 3), 128, np.uint8)

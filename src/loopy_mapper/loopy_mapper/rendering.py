@@ -39,7 +39,7 @@ def composite(alpha: torch.Tensor, z: torch.Tensor):
     """Volume-rendering weights w_i = alpha_i prod_{j<i} (1 - alpha_j), normalised by their sum over the ray
     (floored at WEIGHT_SUM_FLOOR), with the rendered depth and its variance under them. Unnormalised, a ray
     whose band is not fully occupied renders its depth short by the missing weight times the depth, 2 mm at
-    2 m for a sum of 0.999 (docs/deviations.md 31)."""
+    2 m for a sum of 0.999 (docs/deviations.md 29)."""
     trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha[:, :-1] + 1e-10], 1), 1)
     w = alpha * trans
     w = w / w.sum(1, keepdim=True).clamp(min=WEIGHT_SUM_FLOOR)

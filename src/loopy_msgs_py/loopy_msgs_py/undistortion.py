@@ -4,7 +4,7 @@ that tracking, mapping and loop closure all see pinhole images.
 OpenCV's maps for the plumb-bob model, computed once per camera; the undistorted images keep the same K.
 Colour is interpolated bilinearly, depth by nearest neighbour (an average across a depth edge is a surface
 that does not exist); pixels that map outside the image get depth 0 (invalid). On the fr1/rpy copy the
-frame-to-model motion prior alone goes from 3.32 to 2.95 cm with it (docs/deviations.md 25).
+frame-to-model motion prior alone goes from 3.32 to 2.95 cm with it (docs/deviations.md 16).
 """
 from __future__ import annotations
 

@@ -10,7 +10,7 @@ depth residual is far above the median masked as outliers. Two solvers minimise 
   squared residuals into the paper's L1 (Huber), and Jacobians by the chain rule: autograd gives each ray's
   residual gradient with respect to its own sample positions (one batched backward pass), and those move
   with the pose as dx = dt + dw x (x - t). Neighbours are searched again at every iteration. Measured
-  against Adam in docs/deviations.md (27).
+  against Adam in docs/deviations.md (18).
 """
 from __future__ import annotations
 
@@ -83,7 +83,7 @@ class FrameTracker:
 
     def _residuals(self, res, frame, pix, sigma=None):
         """Per-ray depth residual / sigma, colour residual (R, 3), the inlier mask (Eq. 3 and its mask) and
-        sigma, the rendered depth std (held constant, deviation 10), or the one given."""
+        sigma, the rendered depth std (held constant, deviation 8), or the one given."""
         tc = self.cfg.tracking
         idx = torch.as_tensor(pix, device=frame.depth.device)
         d_obs, c_obs = frame.depth[idx], frame.rgb[idx]
@@ -174,7 +174,7 @@ class FrameTracker:
     def _gauss_newton(self, cloud, decoders, frame, pix, init_T_wc, iters) -> TrackingResult:
         """LM; its steps fall short (the loss along one keeps falling to 2 to 4 times its length), so an
         accepted step may be doubled (``lm_step_doublings``) while the loss, rendered without Jacobians,
-        keeps falling (deviation 27 measures both)."""
+        keeps falling (deviation 18 measures both)."""
         tc = self.cfg.tracking
         T = init_T_wc.copy()
         lin = self._linearise(cloud, decoders, frame, pix, T)
