@@ -20,8 +20,9 @@ def test_two_namespaced_graphs_run_side_by_side(tmp_path, ros_env, small_bag, rc
     models = {ns: 0 for ns in FRAMES}
     pose_subs = {}
     for ns in FRAMES:
-        pose_subs[ns] = rclpy_node.create_subscription(PoseStamped, ns + topics.POSE,
-                                       lambda m, ns=ns: poses[ns].append(stamp_to_ns(m.header.stamp)), topics.bag_qos())
+        pose_subs[ns] = rclpy_node.create_subscription(
+            PoseStamped, ns + topics.POSE, lambda m, ns=ns: poses[ns].append(stamp_to_ns(m.header.stamp)),
+            topics.bag_qos())
         rclpy_node.create_subscription(PointCloud2, ns + topics.ACTIVE_SUBMAP_MODEL,
                                        lambda m, ns=ns: models.__setitem__(ns, models[ns] + 1), topics.latched_qos())
     procs = {}

@@ -204,6 +204,7 @@ def test_rendered_depth_of_a_mapped_wall_is_unbiased(tilt_deg):
     from loopy_mapper.rendering import render_frame
     from loopy_msgs_py.camera_model import Intrinsics
     from loopy_msgs_py.synthetic.noise import kinect_depth_noise
+    from test_graph_core import pose
     torch.manual_seed(0)
     cfg = load_preset('cpu')
     intr = Intrinsics(160, 120, 138.5, 138.5, 79.5, 59.5)
@@ -215,17 +216,12 @@ def test_rendered_depth_of_a_mapped_wall_is_unbiased(tilt_deg):
         rays = intr.pixel_rays(np.float64).reshape(-1, 3) @ T[:3, :3].T
         return ((2.0 - n @ T[:3, 3]) / (rays @ n)).reshape(intr.height, intr.width).astype(np.float32)
 
-    def pose(x, y, z):
-        T = np.eye(4)
-        T[:3, 3] = (x, y, z)
-        return T
-
     dec = make_decoders(cfg.points.feature_dim, 0, 'cpu', color_hidden=cfg.points.color_hidden)
     mapper = Mapper(cfg, dec)
-    for k, T in enumerate([pose(0, 0, 0), pose(-0.05, 0.02, 0)]):
+    for k, T in enumerate([pose(), pose((-0.05, 0.02, 0))]):
         depth = kinect_depth_noise(wall_depth(T), np.ones((intr.height, intr.width)), rng)
         mapper.map(prepare_frame(rgb, depth, intr, cfg.points), T, k, iters=200 if k == 0 else 30, is_keyframe=True)
-    T = pose(0.04, -0.02, -0.1)
+    T = pose((0.04, -0.02, -0.1))
     truth = wall_depth(T)
     observed = kinect_depth_noise(truth, np.ones_like(truth), rng)
     depth, _, valid = render_frame(mapper.cloud, dec, prepare_frame(rgb, observed, intr, cfg.points), T, cfg.render,
