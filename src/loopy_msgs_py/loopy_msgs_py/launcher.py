@@ -147,7 +147,8 @@ def run(a) -> int:
         nodes = []
         for pkg, exe, role, path in present:
             # the player publishes reliably: the nodes' inputs match it, so a replay loses no frame
-            extra = ['-p', f'output_dir:={out}', '-p', 'input_qos:=reliable']
+            extra = ['-p', f'output_dir:={out}', '-p', 'input_qos:=reliable',
+                     '-p', f'image_transport:={a.image_transport}']
             cpus = None
             if exe == 'tracker_node':
                 extra += ['-p', f'lockstep:={str(lockstep).lower()}']
@@ -159,7 +160,8 @@ def run(a) -> int:
             nodes.append(group.start(exe, [path, *ros_args, *extra], cpus))
         waits = [f'{topics.GROUND_TRUTH_POSE}=1']
         if present:
-            waits += [f'{topics.COLOR_IMAGE}={len(present)}']
+            color_topic = topics.COLOR_IMAGE + ('/compressed' if a.image_transport == 'compressed' else '')
+            waits += [f'{color_topic}={len(present)}']
         if has_tracker:    # the recorder, mapper and loop closer must hear the first frame's messages
             readers = 1 + sum(exe in ('mapper_node', 'loop_closer_node') for _, exe, _, _ in present)
             waits += [f'{topics.POSE}=1', f'{topics.KEYFRAMES}=1', f'{topics.TRACKED_FRAMES}={readers}']
@@ -168,6 +170,7 @@ def run(a) -> int:
                                         '-p', f'start_offset:={float(a.start_offset)}',
                                         '-p', f'duration:={float(a.duration)}',
                                         '-p', f'lockstep:={str(lockstep).lower()}',
+                                        '-p', f'decompress:={str(a.image_transport == "raw").lower()}',
                                         '-p', f'wait_for:={json.dumps(waits)}',
                                         '-p', 'progress_every:=30',
                                         '-p', f'summary_path:={out / "player_summary.json"}'])
@@ -280,7 +283,8 @@ def collect_metrics(out: Path, wall_s: float, ran: list[str], missing: list[str]
     if stats.exists():        # frames_fallback, track_iters_mean, track_s_mean, tracking_mode
         m.update(json.loads(stats.read_text()))
     m['fps'] = round(m['frames_tracked'] / wall_s, 3) if wall_s > 0 else 0.0
-    m['frames_dropped'] = max(m['frames_in'] - m['frames_tracked'], 0)    # live mode keeps the newest frame only
+    # live mode keeps the newest frame only; rejected frames are counted apart (frames_rejected_by_reason)
+    m['frames_dropped'] = max(m['frames_in'] - m['frames_tracked'] - m.get('frames_rejected', 0), 0)
     return m
 
 
@@ -296,6 +300,9 @@ def main(argv=None) -> int:
                    help='replay in real time scaled by R, like a live camera (default: lockstep)')
     r.add_argument('--start-offset', type=float, default=0.0, help='skip this many seconds of the bag')
     r.add_argument('--duration', type=float, default=0.0, help='replay only this many seconds (0: to the end)')
+    r.add_argument('--image-transport', choices=('raw', 'compressed'), default='raw',
+                   help="compressed: the bag's compressed images go to the nodes as recorded (image_transport "
+                        "'compressed'); raw: the player decompresses them")
     r.add_argument('--no-loop-closure', action='store_true', help='do not start the loop closer')
     r.add_argument('--tracking', choices=('neural', 'odometry'), default=None,
                    help="tracker_node's tracking_mode: the motion prior refined by the solver, or the prior alone "

@@ -1,16 +1,19 @@
 """Synchronised RGB-D input for a node: colour + depth matched by stamp, intrinsics from camera_info.
 
-Bad input is logged and counted, never fatal: an image that does not decode, a wrong encoding, sizes that do
-not match, a frame older than the last one delivered. A fault that repeats every frame (an unsupported
-encoding, a size that differs from camera_info) is logged once per topic with what to change, then only
-counted. Frames that arrive before any camera_info are held (up to ``hold``) and delivered once it comes, so
-nothing is lost to a late camera_info. ``image_transport`` 'compressed' subscribes to image_transport's
+Bad input is logged and counted by reason (``REJECT_REASONS``), never fatal: an image that does not decode, a
+wrong encoding, sizes that do not match, a frame not newer than the last one delivered, a depth image without
+one valid pixel. Each reason is logged in full the first time, then summarised at most every ``LOG_EVERY_S``
+(a fault often repeats on every frame). Frames that arrive before any camera_info are held (up to ``hold``)
+and delivered once it comes, so nothing is lost to a late camera_info. The first camera_info is kept: a later
+one that differs is logged once and ignored (a calibration does not change mid-stream; restart the node for a
+new one). ``image_transport`` 'compressed' subscribes to image_transport's
 ``<color_topic>/compressed`` and ``<depth_topic>/compressedDepth`` instead of the raw topics. Frames are
 delivered undistorted (``undistortion.py``) when camera_info carries distortion.
 """
 from __future__ import annotations
 
-from collections import deque
+import time
+from collections import Counter, deque
 from typing import Callable
 
 import numpy as np
@@ -26,12 +29,16 @@ from .undistortion import Undistortion
 
 FrameCallback = Callable[[int, np.ndarray, np.ndarray, object], None]
 TRANSPORTS = {'raw': (Image, '', ''), 'compressed': (CompressedImage, '/compressed', '/compressedDepth')}
+REJECT_REASONS = ('decode', 'encoding', 'size_mismatch', 'camera_info_size', 'stamp_not_newer', 'no_valid_depth',
+                  'camera_info_invalid', 'held_too_long')
+LOG_EVERY_S = 10.0
 
 
 class RGBDInput:
-    def __init__(self, node, callback: FrameCallback, hold: int = 30):
+    def __init__(self, node, callback: FrameCallback, hold: int = 150, on_skip: Callable[[int], None] | None = None):
         """Declares color_topic, depth_topic, camera_info_topic, image_transport, input_qos, sync_slop on
-        ``node``."""
+        ``node``. ``on_skip(stamp_ns)``: a frame was rejected, or held until camera_info comes (a lockstep
+        tracker acknowledges it so that the player goes on). ``hold``: 5 s at 30 Hz."""
         transport = declare(node, 'image_transport', 'raw')
         if transport not in TRANSPORTS:
             raise ValueError(f"image_transport must be one of {sorted(TRANSPORTS)}, got {transport!r}")
@@ -46,7 +53,9 @@ class RGBDInput:
         self.intrinsics = None
         self.held: deque = deque(maxlen=max(hold, 1))
         self.last_stamp = -1
-        self.rejected = 0
+        self.rejected_by: Counter = Counter()
+        self.on_skip = on_skip
+        self._last_log: dict[str, float] = {}
         self.frame_id = ''               # the colour camera's header.frame_id, once a frame has arrived
         self.undistort = Undistortion()
         self._reported: set = set()      # (topic, fault) already logged once
@@ -61,16 +70,25 @@ class RGBDInput:
         self.last_stamp = -1
         self.held.clear()
 
-    def _reject(self, why: str, once: tuple | None = None) -> None:
-        """Count a rejected frame and log why; a fault keyed by ``once`` (topic, kind) is logged only the
-        first time, as it would otherwise repeat on every frame."""
-        self.rejected += 1
-        if once is not None:
-            if once in self._reported:
-                return
-            self._reported.add(once)
-            why += ' (logged once for this topic; later frames with it are rejected and counted silently)'
-        self.log.error(f'input frame rejected ({self.rejected} so far): {why}')
+    @property
+    def rejected(self) -> int:
+        return sum(self.rejected_by.values())
+
+    def _reject(self, reason: str, why: str, stamp: int | None = None) -> None:
+        """Count a rejected frame under ``reason`` and log why: in full the first time, then at most every
+        LOG_EVERY_S with the count."""
+        self.rejected_by[reason] += 1
+        now = time.monotonic()
+        last = self._last_log.get(reason)
+        if last is None or now - last >= LOG_EVERY_S:
+            n = self.rejected_by[reason]
+            note = f' (logged once for this topic; later frames with it are counted, summarised at most every ' \
+                   f'{LOG_EVERY_S:g} s)' if last is None else f' ({n} rejected for {reason} so far)'
+            self.log.error(f'input frame rejected ({reason}; {self.rejected} so far): {why}; the frame is dropped'
+                           + note)
+            self._last_log[reason] = now
+        if stamp is not None and self.on_skip is not None:
+            self.on_skip(stamp)
 
     def _warn_once(self, key: tuple, text: str) -> None:
         if key not in self._reported:
@@ -81,9 +99,15 @@ class RGBDInput:
         try:
             intr = camera_info_to_intrinsics(msg)
         except ConversionError as exc:
-            self._reject(f'camera_info: {exc}')
+            self._reject('camera_info_invalid', f'camera_info: {exc}')
             return
         first = self.intrinsics is None
+        if not first:
+            if intr != self.intrinsics:
+                self._warn_once(('info', 'changed'), f'camera_info on {self.topics[2]} changed mid-stream '
+                                f'({self.intrinsics} -> {intr}): keeping the first; restart the node for a new '
+                                'calibration')
+            return
         self.intrinsics = intr
         if first and self.held:
             self.log.info(f'camera_info arrived: delivering {len(self.held)} held frames')
@@ -97,14 +121,12 @@ class RGBDInput:
             try:
                 decoded.append(decode(msg))
             except ConversionError as exc:
-                encoding = getattr(msg, 'encoding', None) or getattr(msg, 'format', '')
-                repeats = 'encoding' in str(exc)               # a stream's encoding does not change
-                self._reject(f'{topic}: {exc}', (topic, 'decode', encoding) if repeats else None)
+                self._reject('encoding' if 'encoding' in str(exc) else 'decode', f'{topic}: {exc}', stamp)
                 return
         rgb, d = decoded
         if rgb.shape[:2] != d.shape:
-            self._reject(f'colour {rgb.shape[:2]} and depth {d.shape} sizes differ (is depth registered to colour?)',
-                         ('pair', 'size', rgb.shape[:2], d.shape))
+            self._reject('size_mismatch', f'colour {rgb.shape[:2]} and depth {d.shape} sizes differ (is depth '
+                         'registered to colour?)', stamp)
             return
         if color.header.frame_id != depth.header.frame_id:
             self._warn_once(('pair', 'frame_id'), f"colour frame_id '{color.header.frame_id}' and depth frame_id "
@@ -114,22 +136,27 @@ class RGBDInput:
         if self.intrinsics is None:
             if not self.held:
                 self.log.warning(f'no camera_info on {self.topics[2]} yet: holding frames until it arrives')
+            if len(self.held) == self.held.maxlen:
+                self._reject('held_too_long', f'no camera_info after {self.held.maxlen} frames: the oldest held '
+                             'frame')
             self.held.append((stamp, rgb, d))
+            if self.on_skip is not None:
+                self.on_skip(stamp)
             return
         self._deliver(stamp, rgb, d)
 
     def _deliver(self, stamp: int, rgb: np.ndarray, depth: np.ndarray) -> None:
         intr = self.intrinsics
         if (intr.width, intr.height) != (depth.shape[1], depth.shape[0]):
-            self._reject(f'image {depth.shape[1]}x{depth.shape[0]} does not match camera_info '
-                         f'{intr.width}x{intr.height} on {self.topics[2]}',
-                         ('info', 'size', depth.shape, (intr.width, intr.height)))
+            self._reject('camera_info_size', f'image {depth.shape[1]}x{depth.shape[0]} does not match camera_info '
+                         f'{intr.width}x{intr.height} on {self.topics[2]}', stamp)
             return
         if stamp <= self.last_stamp:
-            self._reject(f'stamp {stamp} is not newer than the last frame ({self.last_stamp})')
+            self._reject('stamp_not_newer', f'stamp {stamp} is not newer than the last frame ({self.last_stamp})',
+                         stamp)
             return
         if not np.any(depth > 0):
-            self._reject('depth image has no valid pixel')
+            self._reject('no_valid_depth', 'depth image has no valid pixel (all zero, NaN, inf or negative)', stamp)
             return
         self.last_stamp = stamp
         self.callback(stamp, *self.undistort(rgb, depth, intr))

@@ -87,7 +87,7 @@ class TrackerNode(Node):
         self.create_subscription(Float32MultiArray, topics.relative(topics.ACTIVE_SUBMAP_DECODERS),
                                  self._on_decoders, latched)
         self.create_subscription(PoseArray, topics.relative(topics.CORRECTIONS), self._on_corrections, latched)
-        self.input = RGBDInput(self, self._on_frame)
+        self.input = RGBDInput(self, self._on_frame, on_skip=self._on_skipped_frame)
         odom_topic = d('odom_topic', '')
         max_gap = float(d('odom_max_gap_s', 0.2))
         self.external = ExternalOdometry(self.T_base_cam, max_gap) if odom_topic else None
@@ -135,6 +135,11 @@ class TrackerNode(Node):
             self.dropped += 1
             self.session.skip()
         self.queue.append((stamp_ns, rgb, depth, intr))
+
+    def _on_skipped_frame(self, stamp_ns: int) -> None:
+        """A frame rejected or held by the input: lockstep acknowledges it, so the player goes on."""
+        if self.lockstep:
+            self.ack_pub.publish(Header(stamp=ns_to_stamp(stamp_ns)))
 
     def _on_model_cloud(self, msg: PointCloud2) -> None:
         try:
@@ -204,6 +209,7 @@ class TrackerNode(Node):
         """/diagnostics: WARN while the newest pose is not the solver's (no model yet, a failed solve)."""
         frames = self.session.frames
         values = {'frames_tracked': len(frames), 'frames_dropped': self.dropped, 'frames_rejected': self.input.rejected,
+                  **{f'frames_rejected_{k}': n for k, n in self.input.rejected_by.items()},
                   'frames_queued': len(self.queue), **self.session.stats()}
         if not frames:
             return OK, 'waiting for frames', values
@@ -351,7 +357,10 @@ class TrackerNode(Node):
             out = Path(self.output_dir) / 'tracker'
             out.mkdir(parents=True, exist_ok=True)
             write_tum_trajectory(out / 'trajectory.txt', [x.stamp_ns * 1e-9 for x in frames], self.session.map_poses())
-            (out / 'tracking_stats.json').write_text(json.dumps(self.session.stats(), indent=2) + '\n')
+            stats = {**self.session.stats(), 'frames_rejected': self.input.rejected,
+                  **{f'frames_rejected_{k}': n for k, n in self.input.rejected_by.items()},
+                     'frames_rejected_by_reason': dict(self.input.rejected_by)}
+            (out / 'tracking_stats.json').write_text(json.dumps(stats, indent=2) + '\n')
             self.get_logger().info(f'trajectory saved to {out / "trajectory.txt"}')
 
 

@@ -7,6 +7,7 @@ compressed twins (``.../compressed`` jpeg/png colour, ``.../compressedDepth`` 16
 from __future__ import annotations
 
 import importlib
+import struct
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -181,6 +182,25 @@ def decompressed(msg):
         return msg
     arr, enc = compressed_to_numpy(msg)
     return numpy_to_image(arr, enc, msg.header.stamp, msg.header.frame_id)
+
+IMAGE_TYPES = ('sensor_msgs/msg/Image', 'sensor_msgs/msg/CompressedImage')
+
+
+def header_stamp_ns(cdr: bytes) -> int | None:
+    """The header stamp of a serialized image (what the tracker acknowledges; it differs from the bag time in
+    a bag whose stamps repeat or run backwards): an image starts with a std_msgs/Header, int32 sec and
+    uint32 nanosec after the 4-byte CDR encapsulation."""
+    if len(cdr) < 12 or cdr[:2] not in (b'\x00\x00', b'\x00\x01'):
+        return None
+    sec, nsec = struct.unpack(('<' if cdr[1] == 1 else '>') + 'iI', cdr[4:12])
+    return sec * 1_000_000_000 + nsec
+
+
+def image_stamps(path: str | Path) -> list[int]:
+    """Sorted header stamps (ns, exact) of the colour images: what read_bag_frames' float seconds round."""
+    color_topics = {topics.COLOR_IMAGE, topics.COLOR_IMAGE + COMPRESSED_SUFFIX['color']}
+    return sorted({header_stamp_ns(m.data) for m in iter_bag(path, color_topics)})
+
 
 def read_bag_frames(path: str | Path) -> tuple[list[Frame], Intrinsics | None]:
     """All frames of a camera bag, joined by exact header stamp (raw or compressed image topics)."""

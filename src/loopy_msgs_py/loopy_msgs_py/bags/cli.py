@@ -1,4 +1,5 @@
-"""loopy-bag: dataset folders to rosbag2 bags (mcap or sqlite3), and bags back to folders."""
+"""loopy-bag: dataset folders to rosbag2 bags (mcap or sqlite3), bags back to folders, and fault bags made from
+a clean one (bags/faults.py)."""
 from __future__ import annotations
 
 import argparse
@@ -63,6 +64,13 @@ def cmd_export(a) -> int:
     return 0
 
 
+def cmd_faults(a) -> int:
+    from .faults import write_fault_bags
+    for path in write_fault_bags(a.source, a.out_dir, a.at, a.only, a.max_frames):
+        print(path)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='loopy-bag', description=__doc__)
     sub = ap.add_subparsers(dest='cmd', required=True)
@@ -85,6 +93,13 @@ def main(argv=None) -> int:
     e.add_argument('bag')
     e.add_argument('out')
     e.set_defaults(func=cmd_export)
+    f = sub.add_parser('faults', help='one bag per input fault from a clean bag, each with a fault.json sidecar')
+    f.add_argument('source', help='clean camera bag')
+    f.add_argument('out_dir')
+    f.add_argument('--at', type=int, default=None, help='first faulty frame (default: a third into the bag)')
+    f.add_argument('--only', nargs='*', default=None, metavar='FAULT', help='write only these faults')
+    f.add_argument('--max-frames', type=int, default=0, help="use the source's first N frames (0: all)")
+    f.set_defaults(func=cmd_faults)
     a = ap.parse_args(argv)
     return a.func(a)
 

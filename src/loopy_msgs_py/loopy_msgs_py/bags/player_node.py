@@ -21,9 +21,11 @@ from sensor_msgs.msg import CompressedImage
 from std_msgs.msg import Header
 
 from .. import topics
+from ..conversions import ConversionError
 from ..conversions.pose import ns_to_stamp, stamp_to_ns
 from ..node_runtime import run_node
-from .bag_io import COMPRESSED_SUFFIX, bag_topics, decompressed, get_message, iter_bag, latched_topics
+from .bag_io import (COMPRESSED_SUFFIX, IMAGE_TYPES, bag_topics, decompressed, get_message, header_stamp_ns, iter_bag,
+                     latched_topics)
 
 
 class BagPlayer(Node):
@@ -66,6 +68,7 @@ class BagPlayer(Node):
                                                                     latched.get(out_topic, qos))
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK, 10) if p('publish_clock') else None
         self.acked: set[int] = set()
+        self.frame_stamps: dict[int, int] = {}     # bag time -> its image's header stamp
         if self.lockstep:
             self.create_subscription(Header, p('ack_topic'), self._on_ack, topics.stream_qos())
         self.wait_for = [(t.rsplit('=', 1)[0], int(t.rsplit('=', 1)[1])) for t in p('wait_for') if t]
@@ -104,8 +107,16 @@ class BagPlayer(Node):
                 msgs = []
             stamp = m.stamp_ns
             out_topic, out_type = self._replayed_as(m.topic, m.msgtype)
-            data = m.data if out_type == m.msgtype else \
-                serialize_message(decompressed(deserialize_message(m.data, CompressedImage)))
+            data = m.data
+            if out_type != m.msgtype:
+                try:
+                    data = serialize_message(decompressed(deserialize_message(m.data, CompressedImage)))
+                except ConversionError as exc:       # a corrupt payload is the graph's input fault to meet
+                    self.get_logger().error(f'{m.topic} at bag time {m.stamp_ns}: {exc}; not replayed '
+                                            '(decompress:=false replays it as recorded)')
+                    continue
+            if m.msgtype in IMAGE_TYPES and stamp not in self.frame_stamps:
+                self.frame_stamps[stamp] = header_stamp_ns(m.data) or stamp
             msgs.append((out_topic, data))
         if msgs:
             yield stamp, msgs
@@ -147,7 +158,7 @@ class BagPlayer(Node):
             for out_topic, data in msgs:
                 self.publishers_[out_topic].publish(data)
             self.published_frames += 1
-            prev_stamp = stamp
+            prev_stamp = self.frame_stamps.pop(stamp, stamp)
             if self.progress_every and self.published_frames % self.progress_every == 0:
                 self.get_logger().info(f'frame {self.published_frames}/{self.n_frames}')
             spin_once(0.0)

@@ -1,0 +1,281 @@
+"""Fault bags: one bag per input fault, made from a clean camera bag, for the reliability suite.
+
+Each bag replays the clean frames with one fault injected over a window of frames, and carries a sidecar
+``fault.json`` that names the fault, what was done, the source frames it touched (``frames``), and what the
+graph is expected to do with them (``outcome``: 'rejected' frames are dropped and counted by reason,
+'tracked' frames go on into the trajectory, 'ignored' means a message the graph must not act on). The ATE of
+a run on a fault bag is meant to be compared with the clean run's over the frames the fault left alone.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import cv2
+import numpy as np
+
+from .. import topics
+from ..conversions.camera_info import intrinsics_to_camera_info
+from ..conversions.image import depth_to_image, numpy_to_compressed, numpy_to_image
+from ..conversions.pose import matrix_to_pose_stamped, ns_to_stamp
+from ..datasets.frame import Frame
+from .bag_io import COMPRESSED_SUFFIX, BagWriter, image_stamps, read_bag_frames
+
+CAMERA_INFO_LATE_S = 3.0
+GAP_S = 2.0
+BURST_FRAMES, BURST_RATE = 30, 10
+HUGE_SIDE = 4096
+
+
+@dataclass
+class Emit:
+    """One camera frame as it goes into the fault bag."""
+    stamp_ns: int
+    color: object
+    depth: object
+    info: object | None
+    gt: np.ndarray | None
+
+
+@dataclass
+class FaultSpec:
+    name: str
+    description: str
+    outcome: str                       # 'rejected', 'tracked' or 'ignored' (see the module docstring)
+    reason: str = ''                   # the frames_rejected_by_reason key rejected frames are counted under
+    transport: str = 'raw'             # the image_transport a run of the graph on this bag needs
+    frames: list[int] = field(default_factory=list)
+
+
+def _clean(f: Frame, stamp_ns: int, compressed: bool, info=True) -> Emit:
+    st = ns_to_stamp(stamp_ns)
+    fid = topics.CAMERA_OPTICAL_FRAME
+    if compressed:
+        color = numpy_to_compressed(f.rgb, 'jpeg', st, fid, 90)
+        depth = numpy_to_compressed(np.clip(np.rint(f.depth * 1000.0), 0, 65535).astype(np.uint16), stamp=st,
+                                    frame_id=fid)
+    else:
+        color, depth = numpy_to_image(f.rgb, 'rgb8', st, fid), depth_to_image(f.depth, '16UC1', st, fid)
+    cam = intrinsics_to_camera_info(f.intrinsics, frame_id=fid) if info else None
+    if cam is not None:
+        cam.header.stamp = st
+    return Emit(stamp_ns, color, depth, cam, f.gt_pose)
+
+
+def _raw_depth(values: np.ndarray, stamp_ns: int):
+    """A 32FC1 depth image carrying exactly these values (NaN, inf and negatives included)."""
+    return numpy_to_image(values.astype(np.float32), '32FC1', ns_to_stamp(stamp_ns), topics.CAMERA_OPTICAL_FRAME)
+
+
+def _depth_values(kind: str) -> Callable[[np.ndarray], np.ndarray]:
+    return {'nan': lambda d: np.full_like(d, np.nan), 'inf': lambda d: np.full_like(d, np.inf),
+            'negative': lambda d: -np.abs(d) - 0.5, 'zero': np.zeros_like}[kind]
+
+
+@dataclass
+class Source:
+    """The clean frames, their stamps (ns), their median spacing, and the first faulty frame."""
+    frames: list[Frame]
+    stamps: list[int]
+    dt: int
+    at: int
+
+    def clean(self, compressed: bool = False) -> list[Emit]:
+        return [_clean(f, s, compressed) for f, s in zip(self.frames, self.stamps)]
+
+    @property
+    def window(self) -> list[int]:
+        return list(range(self.at, min(self.at + 3, len(self.frames))))
+
+
+def _corrupt(fmt: str) -> Callable[[Source], tuple[FaultSpec, list[Emit]]]:
+    def make(src: Source):
+        emits = src.clean(compressed=True)
+        for k in src.window:
+            msg = emits[k].color if fmt == 'jpeg' else emits[k].depth
+            data = bytearray(msg.data)
+            half = len(data) // 2
+            data[half:] = bytes(len(data) - half)      # the second half of the payload zeroed (a cut transfer)
+            msg.data = bytes(data)
+        what = 'colour' if fmt == 'jpeg' else 'depth'
+        return FaultSpec(f'corrupt_{fmt}', f'{fmt} payload of the {what} image cut in half', 'rejected', 'decode',
+                         'compressed', src.window), emits
+    return make
+
+
+def _wrong_encoding(src: Source):
+    emits = src.clean()
+    for k in src.window:
+        emits[k].color.encoding = 'rgb9'
+    return FaultSpec('wrong_encoding', "colour encoding string 'rgb9'", 'rejected', 'encoding', frames=src.window), emits
+
+
+def _resized(src: Source, k: int, make_rgb, make_depth) -> Emit:
+    f = src.frames[k]
+    return _clean(Frame(k, f.stamp, make_rgb(f.rgb), make_depth(f.depth), f.intrinsics, f.gt_pose), src.stamps[k], False)
+
+
+def _size_mismatch(src: Source):
+    emits = src.clean()
+    twice = lambda a: cv2.resize(a, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)  # noqa: E731
+    for k in src.window:
+        e = _resized(src, k, twice, twice)
+        emits[k].color, emits[k].depth = e.color, e.depth
+    return FaultSpec('size_mismatch', 'colour and depth at twice the size camera_info gives', 'rejected',
+                     'camera_info_size', frames=src.window), emits
+
+
+def _huge_image(src: Source):
+    emits = src.clean()
+    k = src.at
+    h, w = src.frames[k].depth.shape
+    reps = (HUGE_SIDE // h + 1, HUGE_SIDE // w + 1)
+    e = _resized(src, k, lambda a: np.tile(a, (*reps, 1))[:HUGE_SIDE, :HUGE_SIDE],
+                 lambda a: np.tile(a, reps)[:HUGE_SIDE, :HUGE_SIDE])
+    emits[k].color, emits[k].depth = e.color, e.depth
+    return FaultSpec('huge_image', f'one {HUGE_SIDE}x{HUGE_SIDE} frame', 'rejected', 'camera_info_size',
+                     frames=[k]), emits
+
+
+def _bad_depth(kind: str) -> Callable[[Source], tuple[FaultSpec, list[Emit]]]:
+    values = {'nan': lambda d: np.full_like(d, np.nan), 'inf': lambda d: np.full_like(d, np.inf),
+              'negative': lambda d: -np.abs(d) - 0.5, 'zero': np.zeros_like}[kind]
+
+    def make(src: Source):
+        emits = src.clean()
+        for k in src.window:
+            emits[k].depth = numpy_to_image(values(src.frames[k].depth).astype(np.float32), '32FC1',
+                                            ns_to_stamp(src.stamps[k]), topics.CAMERA_OPTICAL_FRAME)
+        return FaultSpec(f'depth_{kind}', f'every depth pixel {kind} (32FC1)', 'rejected', 'no_valid_depth',
+                         frames=src.window), emits
+    return make
+
+
+def _camera_info_late(src: Source):
+    emits = src.clean()
+    late_ns = min(CAMERA_INFO_LATE_S * 1e9, src.stamps[-1] - src.stamps[0] - 1e9)   # 1 s left in a short bag
+    late = [k for k, s in enumerate(src.stamps) if s - src.stamps[0] < late_ns]
+    for k in late:
+        emits[k].info = None
+    return FaultSpec('camera_info_late', f'no camera_info for the first {late_ns * 1e-9:.3g} s', 'tracked',
+                     frames=late), emits
+
+
+def _camera_info_change(src: Source):
+    emits = src.clean()
+    changed = list(range(src.at, len(emits)))
+    for k in changed:
+        emits[k].info.k = list(np.asarray(emits[k].info.k) * [1.2, 1, 1, 1, 1.2, 1, 1, 1, 1])
+        emits[k].info.p = list(np.asarray(emits[k].info.p) * [1.2, 1, 1, 1, 1, 1.2, 1, 1, 1, 1, 1, 1])
+    return FaultSpec('camera_info_change', 'camera_info focal length x1.2 from the fault frame on (the images do '
+                     'not change)', 'ignored', frames=changed), emits
+
+
+def _duplicate_stamps(src: Source):
+    emits = src.clean()
+    dup = [_clean(src.frames[k], src.stamps[k], False) for k in src.window]
+    for e in dup:
+        e.gt = None
+    last = src.window[-1] + 1
+    return FaultSpec('duplicate_stamps', 'frames sent twice with the same stamp', 'rejected', 'stamp_not_newer',
+                     frames=src.window), emits[:last] + dup + emits[last:]
+
+
+def _out_of_order(src: Source):
+    emits = src.clean()
+    a = src.at
+    emits[a], emits[a + 1] = emits[a + 1], emits[a]
+    return FaultSpec('out_of_order', 'two frames sent in swapped order (the earlier stamp second)', 'rejected',
+                     'stamp_not_newer', frames=[a]), emits
+
+
+def _stamp_jump_back(src: Source):
+    replay = list(range(min(30, len(src.frames))))
+    again = [_clean(src.frames[k], src.stamps[k], False) for k in replay]
+    for e in again:
+        e.gt = None
+    return FaultSpec('stamp_jump_back', f'after the last frame the first {len(replay)} frames again, with their '
+                     'stamps (a bag played in a loop)', 'rejected', 'stamp_not_newer', frames=replay), \
+        src.clean() + again
+
+
+def _gap(src: Source):
+    shifted = [s + (int(GAP_S * 1e9) if k >= src.at else 0) for k, s in enumerate(src.stamps)]
+    return FaultSpec('gap_2s', f'stamps jump {GAP_S:g} s forward at the fault frame (a stalled driver; the '
+                     'images go on)', 'tracked', frames=[src.at]), \
+        [_clean(f, s, False) for f, s in zip(src.frames, shifted)]
+
+
+def _burst(src: Source):
+    burst = set(range(src.at, min(src.at + BURST_FRAMES, len(src.frames))))
+    shifted, s = [], src.stamps[0]
+    for k in range(len(src.frames)):
+        if k:
+            s += src.dt // BURST_RATE if k in burst else src.dt
+        shifted.append(s)
+    return FaultSpec('burst_10x', f'{len(burst)} frames at {BURST_RATE}x the rate', 'tracked',
+                     frames=sorted(burst)), [_clean(f, s, False) for f, s in zip(src.frames, shifted)]
+
+
+def _none(src: Source):
+    return FaultSpec('clean', 'the same frames without a fault: the reference run', 'tracked'), src.clean()
+
+
+FAULTS: dict[str, Callable[[Source], tuple[FaultSpec, list[Emit]]]] = {
+    'corrupt_jpeg': _corrupt('jpeg'), 'corrupt_png': _corrupt('png'), 'wrong_encoding': _wrong_encoding,
+    'size_mismatch': _size_mismatch, 'depth_nan': _bad_depth('nan'), 'depth_inf': _bad_depth('inf'),
+    'depth_negative': _bad_depth('negative'), 'depth_zero': _bad_depth('zero'),
+    'camera_info_late': _camera_info_late, 'camera_info_change': _camera_info_change,
+    'duplicate_stamps': _duplicate_stamps, 'out_of_order': _out_of_order, 'stamp_jump_back': _stamp_jump_back,
+    'gap_2s': _gap, 'burst_10x': _burst, 'huge_image': _huge_image}
+
+
+def write_fault_bags(source: str | Path, out_dir: str | Path, at: int | None = None,
+                     only: list[str] | None = None, max_frames: int = 0) -> list[Path]:
+    """One bag per fault under ``out_dir`` (``out_dir/<fault>/``, its sidecar ``fault.json`` inside), and
+    ``out_dir/clean/`` without one, from the source's first ``max_frames`` frames (0: all)."""
+    frames, intr = read_bag_frames(source)
+    stamps = image_stamps(source)
+    if len(stamps) != len(frames):
+        raise ValueError(f'{source}: colour images without a depth image of the same stamp')
+    if max_frames:
+        frames, stamps = frames[:max_frames], stamps[:max_frames]
+    if intr is None or len(frames) < 8:
+        raise ValueError(f'{source}: need camera_info and at least 8 frames, found {len(frames)}')
+    at = len(frames) // 3 if at is None else at
+    if not 1 <= at < len(frames) - 3:
+        raise ValueError(f'--at must lie in [1, {len(frames) - 4}], got {at}')
+    unknown = set(only or ()) - set(FAULTS) - {'clean'}
+    if unknown:
+        raise ValueError(f'unknown faults {sorted(unknown)}; known: {", ".join(FAULTS)}')
+    src = Source(frames, stamps, int(np.median(np.diff(stamps))), at)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, make in {'clean': _none, **FAULTS}.items():
+        if only and name not in only:
+            continue
+        spec, emits = make(src)
+        path = out_dir / name
+        suffix = COMPRESSED_SUFFIX if spec.transport == 'compressed' else {'color': '', 'depth': ''}
+        log_ns = -1
+        with BagWriter(path, compress=True) as bag:
+            for e in emits:
+                # bag (log) time follows the stamps where they move forward, and the order of emission where
+                # they do not, so that a player replays the faulty stamps in the faulty order
+                log_ns = e.stamp_ns if e.stamp_ns > log_ns else log_ns + src.dt
+                bag.write(topics.COLOR_IMAGE + suffix['color'], e.color, log_ns)
+                bag.write(topics.DEPTH_IMAGE + suffix['depth'], e.depth, log_ns)
+                if e.info is not None:
+                    bag.write(topics.COLOR_INFO, e.info, log_ns)
+                if e.gt is not None:
+                    bag.write(topics.GROUND_TRUTH_POSE,
+                              matrix_to_pose_stamped(e.gt, ns_to_stamp(e.stamp_ns), topics.MAP_FRAME), log_ns)
+        sidecar = {'fault': spec.name, 'description': spec.description, 'outcome': spec.outcome,
+                   'reason': spec.reason, 'image_transport': spec.transport, 'source': str(source),
+                   'frames': spec.frames, 'source_frames': len(frames)}
+        (path / 'fault.json').write_text(json.dumps(sidecar, indent=1) + '\n')
+        written.append(path)
+    return written

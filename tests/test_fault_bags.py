@@ -1,0 +1,136 @@
+"""The fault suite: ``loopy-bag faults`` writes one bag per input fault (checked here message by message), and
+the whole graph runs on each in lockstep without a crash or restart, logs the fault once, counts its frames
+by reason in metrics.json, and tracks the clean frames within 1 cm ATE of the clean run (slow)."""
+import json
+
+import numpy as np
+import pytest
+
+from conftest import BUNDLED_BAG, next_domain_id, run_exe
+from loopy_msgs_py import topics
+from loopy_msgs_py.bags.bag_io import iter_bag, read_ground_truth
+from loopy_msgs_py.bags.faults import FAULTS, HUGE_SIDE
+from loopy_msgs_py.conversions.pose import stamp_to_ns
+from loopy_msgs_py.evaluation.trajectory_metrics import evaluate_trajectory, read_tum_trajectory
+from loopy_msgs_py.process_env import ros_environment
+
+AT = 40
+FRAMES = 130
+
+
+def images(bag):
+    """[(topic, decoded message)] of the camera topics in bag order."""
+    return [(m.topic, m.decode()) for m in iter_bag(bag) if m.topic != topics.GROUND_TRUTH_POSE]
+
+
+@pytest.fixture(scope='module')
+def fault_bags(tmp_path_factory):
+    """The faults made from the bundled bag's first 130 frames (4.3 s: camera_info can be missing for 3 s)."""
+    out = tmp_path_factory.mktemp('faults')
+    run_exe('loopy-bag', 'faults', str(BUNDLED_BAG), str(out), '--at', str(AT), '--max-frames', str(FRAMES),
+            timeout=600)
+    return out
+
+
+@pytest.fixture(scope='module')
+def clean_bag(fault_bags):
+    return fault_bags / 'clean'
+
+
+def test_fault_bags_carry_their_fault_and_a_sidecar(fault_bags, clean_bag):
+    assert sorted(p.name for p in fault_bags.iterdir()) == sorted([*FAULTS, 'clean'])
+    clean = [m for m in images(clean_bag) if m[0] == topics.COLOR_IMAGE]
+    stamps = [stamp_to_ns(m.header.stamp) for _, m in clean]
+    for name in FAULTS:
+        side = json.loads((fault_bags / name / 'fault.json').read_text())
+        assert side['fault'] == name and side['outcome'] in ('rejected', 'tracked', 'ignored') and side['frames']
+        msgs = images(fault_bags / name)
+        color = [m for t, m in msgs if t.startswith(topics.COLOR_IMAGE)]
+        got = [stamp_to_ns(m.header.stamp) for m in color]
+        if name == 'wrong_encoding':
+            assert [m.encoding for m in color[AT:AT + 3]] == ['rgb9'] * 3 and color[AT + 3].encoding == 'rgb8'
+        elif name in ('size_mismatch', 'huge_image'):
+            sizes = {(m.height, m.width) for m in color[AT:AT + len(side['frames'])]}
+            h, w = clean[0][1].height, clean[0][1].width
+            assert sizes == ({(2 * h, 2 * w)} if name == 'size_mismatch' else {(HUGE_SIDE, HUGE_SIDE)})
+        elif name.startswith('depth_'):
+            depth = [m for t, m in msgs if t == topics.DEPTH_IMAGE][AT]
+            assert depth.encoding == '32FC1'
+            d = np.frombuffer(bytes(depth.data), np.float32)
+            check = {'nan': np.isnan, 'inf': np.isinf, 'negative': lambda v: v < 0, 'zero': lambda v: v == 0}
+            assert check[name[6:]](d).all()
+        elif name.startswith('corrupt_'):
+            topic = topics.COLOR_IMAGE + '/compressed' if name == 'corrupt_jpeg' else topics.DEPTH_IMAGE + '/compressedDepth'
+            payload = bytes([m for t, m in msgs if t == topic][AT].data)
+            assert payload[len(payload) // 2:] == bytes(len(payload) - len(payload) // 2)
+        elif name == 'camera_info_late':
+            first_info = next(m for t, m in msgs if t == topics.COLOR_INFO)
+            assert stamp_to_ns(first_info.header.stamp) - stamps[0] >= 3e9 and len(side['frames']) == 90
+        elif name == 'camera_info_change':
+            fx = [m.k[0] for t, m in msgs if t == topics.COLOR_INFO]
+            assert fx[AT] == pytest.approx(1.2 * fx[0]) and fx[AT - 1] == fx[0]
+        elif name == 'duplicate_stamps':
+            assert len(got) == len(stamps) + 3 and len(set(got)) == len(stamps)
+        elif name == 'out_of_order':
+            assert got[AT] > got[AT + 1] and sorted(got) == stamps
+        elif name == 'stamp_jump_back':
+            assert got == stamps + stamps[:len(side['frames'])]
+        elif name == 'gap_2s':
+            assert np.diff(got)[AT - 1] == pytest.approx(2e9 + np.diff(stamps)[AT - 1])
+        elif name == 'burst_10x':
+            assert np.diff(got)[AT] < np.diff(stamps)[AT] / 5
+        # bag (log) time never runs backwards, so a player replays the faulty order as written
+        log = [m.stamp_ns for m in iter_bag(fault_bags / name, {color_topic(name)})]
+        assert log == sorted(log)
+
+
+def color_topic(name):
+    return topics.COLOR_IMAGE + ('/compressed' if name == 'corrupt_jpeg' or name == 'corrupt_png' else '')
+
+
+def run_graph(bag, out, transport='raw'):
+    env = ros_environment(next_domain_id(), out / 'roslog')
+    run_exe('loopy-slam', 'run', '--bag', str(bag), '--preset', 'cpu', '--out', str(out), '--no-finalize',
+            '--no-loop-closure', '--image-transport', transport, '--domain-id', env['ROS_DOMAIN_ID'], env=env,
+            timeout=900)
+    return json.loads((out / 'metrics.json').read_text())
+
+
+def ate_over(out, bag, exclude_ns=()):
+    """ATE of the run's trajectory against the bag's ground truth, over the stamps not excluded."""
+    gs, gp = read_ground_truth(bag)
+    keep = [i for i, s in enumerate(gs) if round(s * 1e9) not in set(exclude_ns)]
+    es, ep = read_tum_trajectory(out / 'trajectory.txt')
+    return evaluate_trajectory(es, ep, gs[keep], gp[keep]).ate_rmse_m
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(7200)
+def test_graph_survives_every_fault_bag(fault_bags, clean_bag, tmp_path):
+    clean = run_graph(clean_bag, tmp_path / 'clean')
+    n = clean['frames_tracked']
+    assert n == clean['frames_in'] and clean.get('frames_rejected', 0) == 0
+    clean_stamps = [round(s * 1e9) for s in read_ground_truth(clean_bag)[0]]
+    table = {}
+    for name in FAULTS:
+        side = json.loads((fault_bags / name / 'fault.json').read_text())
+        out = tmp_path / name
+        m = run_graph(fault_bags / name, out, side['image_transport'])
+        assert m['nodes_missing'] == [] and not any(m.get('respawns', {}).values()), (name, m)
+        faulty = [clean_stamps[k] for k in side['frames']] if side['outcome'] == 'rejected' else []
+        log = '\n'.join(p.read_text() for p in (out / 'logs').glob('tracker*.log'))
+        by_reason = m.get('frames_rejected_by_reason', {})
+        if side['outcome'] == 'rejected':
+            assert by_reason.get(side['reason'], 0) == len(side['frames']), (name, by_reason)
+            assert log.count(f"input frame rejected ({side['reason']};") == 1, (name, log[-3000:])
+            if name not in ('duplicate_stamps', 'stamp_jump_back'):   # their extra frames are not the bag's own
+                assert m['frames_tracked'] == n - len(side['frames']), (name, m['frames_tracked'])
+            else:
+                assert m['frames_tracked'] == n, (name, m['frames_tracked'])
+        else:
+            assert m.get('frames_rejected', 0) == 0 and m['frames_tracked'] == n, (name, m)
+        ate = ate_over(out, fault_bags / name, faulty)
+        ref = ate_over(tmp_path / 'clean', clean_bag, faulty)
+        table[name] = (m['frames_tracked'], by_reason, round(100 * ate, 2), round(100 * ref, 2))
+        assert ate <= ref + 0.01, (name, ate, ref)
+    print(json.dumps(table, indent=1))
