@@ -38,7 +38,7 @@ def clean_bag(fault_bags):
 
 
 def test_fault_bags_carry_their_fault_and_a_sidecar(fault_bags, clean_bag):
-    assert sorted(p.name for p in fault_bags.iterdir()) == sorted([*FAULTS, 'clean'])
+    assert sorted(p.name for p in fault_bags.iterdir()) == sorted([*FAULTS, 'clean', 'clean_compressed'])
     clean = [m for m in images(clean_bag) if m[0] == topics.COLOR_IMAGE]
     stamps = [stamp_to_ns(m.header.stamp) for _, m in clean]
     for name in FAULTS:
@@ -107,30 +107,38 @@ def ate_over(out, bag, exclude_ns=()):
 @pytest.mark.slow
 @pytest.mark.timeout(7200)
 def test_graph_survives_every_fault_bag(fault_bags, clean_bag, tmp_path):
-    clean = run_graph(clean_bag, tmp_path / 'clean')
-    n = clean['frames_tracked']
-    assert n == clean['frames_in'] and clean.get('frames_rejected', 0) == 0
+    """Each fault against the clean run of the same image transport (JPEG colour alone moves the ATE)."""
+    for transport in ('raw', 'compressed'):
+        ref = 'clean' + ('_compressed' if transport == 'compressed' else '')
+        clean = run_graph(fault_bags / ref, tmp_path / ref, transport)
+        n = clean['frames_tracked']
+        assert n == clean['frames_in'] == FRAMES and clean.get('frames_rejected', 0) == 0, clean
     clean_stamps = [round(s * 1e9) for s in read_ground_truth(clean_bag)[0]]
-    table = {}
+    table, problems = {}, []
     for name in FAULTS:
         side = json.loads((fault_bags / name / 'fault.json').read_text())
         out = tmp_path / name
         m = run_graph(fault_bags / name, out, side['image_transport'])
-        assert m['nodes_missing'] == [] and not any(m.get('respawns', {}).values()), (name, m)
         faulty = [clean_stamps[k] for k in side['frames']] if side['outcome'] == 'rejected' else []
         log = '\n'.join(p.read_text() for p in (out / 'logs').glob('tracker*.log'))
         by_reason = m.get('frames_rejected_by_reason', {})
-        if side['outcome'] == 'rejected':
-            assert by_reason.get(side['reason'], 0) == len(side['frames']), (name, by_reason)
-            assert log.count(f"input frame rejected ({side['reason']};") == 1, (name, log[-3000:])
-            if name not in ('duplicate_stamps', 'stamp_jump_back'):   # their extra frames are not the bag's own
-                assert m['frames_tracked'] == n - len(side['frames']), (name, m['frames_tracked'])
-            else:
-                assert m['frames_tracked'] == n, (name, m['frames_tracked'])
-        else:
-            assert m.get('frames_rejected', 0) == 0 and m['frames_tracked'] == n, (name, m)
+        ref_name = 'clean' + ('_compressed' if side['image_transport'] == 'compressed' else '')
         ate = ate_over(out, fault_bags / name, faulty)
-        ref = ate_over(tmp_path / 'clean', clean_bag, faulty)
-        table[name] = (m['frames_tracked'], by_reason, round(100 * ate, 2), round(100 * ref, 2))
-        assert ate <= ref + 0.01, (name, ate, ref)
+        ref = ate_over(tmp_path / ref_name, fault_bags / ref_name, faulty)
+        table[name] = {'tracked': m['frames_tracked'], 'rejected': by_reason, 'ate_cm': round(100 * ate, 2),
+                       'clean_ate_cm': round(100 * ref, 2)}
+        (tmp_path / 'table.json').write_text(json.dumps(table, indent=1))
+        # the bag's own frames: duplicates and a replayed start are extra frames
+        own = FRAMES - (len(side['frames']) if side['outcome'] == 'rejected' and name not in (
+            'duplicate_stamps', 'stamp_jump_back') else 0)
+        checks = {'no crash or restart': m['nodes_missing'] == [] and not any(m.get('respawns', {}).values()),
+                  'every other frame tracked': m['frames_tracked'] == own,
+                  'ATE within 1 cm of the clean run': ate <= ref + 0.01}
+        if side['outcome'] == 'rejected':
+            checks['counted by reason'] = by_reason == {side['reason']: len(side['frames'])}
+            checks['logged once'] = log.count(f"input frame rejected ({side['reason']};") == 1
+        else:
+            checks['nothing rejected'] = m.get('frames_rejected', 0) == 0
+        problems += [(name, what, table[name]) for what, ok in checks.items() if not ok]
     print(json.dumps(table, indent=1))
+    assert not problems, problems

@@ -219,8 +219,15 @@ def _burst(src: Source):
                      frames=sorted(burst)), [_clean(f, s, False) for f, s in zip(src.frames, shifted)]
 
 
-def _none(src: Source):
-    return FaultSpec('clean', 'the same frames without a fault: the reference run', 'tracked'), src.clean()
+def _none(compressed: bool) -> Callable[[Source], tuple[FaultSpec, list[Emit]]]:
+    def make(src: Source):
+        return FaultSpec('clean' + ('_compressed' if compressed else ''), 'the same frames without a fault: the '
+                         'reference for the faults of the same image_transport', 'tracked',
+                         transport='compressed' if compressed else 'raw'), src.clean(compressed)
+    return make
+
+
+REFERENCES = {'clean': _none(False), 'clean_compressed': _none(True)}
 
 
 FAULTS: dict[str, Callable[[Source], tuple[FaultSpec, list[Emit]]]] = {
@@ -235,7 +242,7 @@ FAULTS: dict[str, Callable[[Source], tuple[FaultSpec, list[Emit]]]] = {
 def write_fault_bags(source: str | Path, out_dir: str | Path, at: int | None = None,
                      only: list[str] | None = None, max_frames: int = 0) -> list[Path]:
     """One bag per fault under ``out_dir`` (``out_dir/<fault>/``, its sidecar ``fault.json`` inside), and
-    ``out_dir/clean/`` without one, from the source's first ``max_frames`` frames (0: all)."""
+    the references ``out_dir/clean/`` and ``out_dir/clean_compressed/`` without one, from the source's first ``max_frames`` frames (0: all)."""
     frames, intr = read_bag_frames(source)
     stamps = image_stamps(source)
     if len(stamps) != len(frames):
@@ -247,14 +254,14 @@ def write_fault_bags(source: str | Path, out_dir: str | Path, at: int | None = N
     at = len(frames) // 3 if at is None else at
     if not 1 <= at < len(frames) - 3:
         raise ValueError(f'--at must lie in [1, {len(frames) - 4}], got {at}')
-    unknown = set(only or ()) - set(FAULTS) - {'clean'}
+    unknown = set(only or ()) - set(FAULTS) - set(REFERENCES)
     if unknown:
         raise ValueError(f'unknown faults {sorted(unknown)}; known: {", ".join(FAULTS)}')
     src = Source(frames, stamps, int(np.median(np.diff(stamps))), at)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, make in {'clean': _none, **FAULTS}.items():
+    for name, make in {**REFERENCES, **FAULTS}.items():
         if only and name not in only:
             continue
         spec, emits = make(src)
