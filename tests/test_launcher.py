@@ -4,6 +4,8 @@ import signal
 import subprocess
 import time
 
+import pytest
+
 from conftest import VENV_BIN, run_exe
 from loopy_msgs_py import topics
 from loopy_msgs_py.bags.bag_io import bag_topics
@@ -38,7 +40,8 @@ def test_unknown_preset_and_missing_bag(tmp_path, small_bag):
     assert r.returncode != 0 and 'does not exist' in r.stderr
 
 
-def test_ctrl_c_stops_every_process_and_still_writes_metrics(tmp_path, ros_env, small_bag):
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_stops_every_process_and_still_writes_metrics(tmp_path, ros_env, small_bag, sig):
     out = tmp_path / 'out'
     proc = subprocess.Popen([str(VENV_BIN / 'loopy-slam'), 'run', '--bag', str(small_bag), '--out', str(out),
                              '--rate', '0.05', '--domain-id', ros_env['ROS_DOMAIN_ID']],
@@ -48,7 +51,7 @@ def test_ctrl_c_stops_every_process_and_still_writes_metrics(tmp_path, ros_env, 
     while time.monotonic() < deadline and not (log.exists() and 'readers ready: publishing' in log.read_text()):
         time.sleep(0.2)
     time.sleep(2.0)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     stdout, _ = proc.communicate(timeout=300)
     assert proc.returncode == 130, stdout
     metrics = json.loads((out / 'metrics.json').read_text())

@@ -216,6 +216,7 @@ class LoopCloserSession:
         self.stats.pgo_runs += 1
         self.stats.loops_accepted = len(self.result.accepted)
         self.corrections = self.result.corrections
+        self._save_corrections()
         return self.corrections
 
     def optimize_now(self) -> dict[int, np.ndarray] | None:
@@ -260,6 +261,15 @@ class LoopCloserSession:
         np.savez(self.state_dir / f'{kind}_{c.source:03d}_{c.target:03d}.npz', source=c.source, target=c.target,
                  transformation=c.transformation, information=c.information, fitness=c.fitness, rmse=c.rmse)
         (self.state_dir / 'stats.json').write_text(json.dumps(self.status()) + '\n')
+
+    def _save_corrections(self) -> None:
+        """corrections.json: T_map<-submap per submap id after the last pose-graph run (a stop keeps them)."""
+        if self.state_dir is None:
+            return
+        self.state_dir.mkdir(parents=True, exist_ok=True)
+        tmp = self.state_dir / 'corrections.json.tmp'
+        tmp.write_text(json.dumps({str(k): np.asarray(T).tolist() for k, T in sorted(self.corrections.items())}))
+        tmp.replace(self.state_dir / 'corrections.json')
 
     def _load_state(self) -> None:
         """Rebuild from what an earlier run of this node saved: completed submaps, BoW entries, edges."""

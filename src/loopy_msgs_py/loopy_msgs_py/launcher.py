@@ -318,8 +318,10 @@ def main(argv=None) -> int:
     r.add_argument('--stop-timeout', type=float, default=900.0, help='seconds a node may take to save on exit')
     a = ap.parse_args(argv)
     # Ctrl-C / SIGINT stops the graph even when the launcher was started with SIGINT ignored (a background job
-    # of a non-interactive shell inherits SIG_IGN, and Python then keeps it)
+    # of a non-interactive shell inherits SIG_IGN, and Python then keeps it); SIGTERM (kill, systemd, docker
+    # stop) stops it the same way, each node saving what it holds
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     return run(a)
 
 
