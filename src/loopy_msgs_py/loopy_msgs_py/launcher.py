@@ -28,7 +28,8 @@ GRAPH_NODES = [  # (package, executable, role)
     ('loopy_loop_closer', 'loop_closer_node', 'loop closer'),
 ]
 RESPAWN = {'loop_closer_node'}     # nodes that rebuild their state on restart (from disk and latched topics)
-CAMERA_TOPICS = [topics.COLOR_IMAGE, topics.DEPTH_IMAGE, topics.COLOR_INFO, topics.CLOCK]
+CAMERA_TOPICS = [topics.COLOR_IMAGE, topics.DEPTH_IMAGE, topics.COLOR_IMAGE + '/compressed',
+                 topics.DEPTH_IMAGE + '/compressedDepth', topics.COLOR_INFO, topics.CLOCK]
 
 
 def find_executable(name: str) -> str | None:
