@@ -119,7 +119,8 @@ def test_graph_survives_every_fault_bag(fault_bags, clean_bag, tmp_path):
         side = json.loads((fault_bags / name / 'fault.json').read_text())
         out = tmp_path / name
         m = run_graph(fault_bags / name, out, side['image_transport'])
-        faulty = [clean_stamps[k] for k in side['frames']] if side['outcome'] == 'rejected' else []
+        lost = side['outcome'] == 'rejected' and not side['extra_frames']     # the bag's own frames, dropped
+        faulty = [clean_stamps[k] for k in side['frames']] if lost else []
         log = '\n'.join(p.read_text() for p in (out / 'logs').glob('tracker*.log'))
         by_reason = m.get('frames_rejected_by_reason', {})
         ref_name = 'clean' + ('_compressed' if side['image_transport'] == 'compressed' else '')
@@ -128,9 +129,7 @@ def test_graph_survives_every_fault_bag(fault_bags, clean_bag, tmp_path):
         table[name] = {'tracked': m['frames_tracked'], 'rejected': by_reason, 'ate_cm': round(100 * ate, 2),
                        'clean_ate_cm': round(100 * ref, 2)}
         (tmp_path / 'table.json').write_text(json.dumps(table, indent=1))
-        # the bag's own frames: duplicates and a replayed start are extra frames
-        own = FRAMES - (len(side['frames']) if side['outcome'] == 'rejected' and name not in (
-            'duplicate_stamps', 'stamp_jump_back') else 0)
+        own = FRAMES - len(faulty)
         checks = {'no crash or restart': m['nodes_missing'] == [] and not any(m.get('respawns', {}).values()),
                   'every other frame tracked': m['frames_tracked'] == own,
                   'ATE within 1 cm of the clean run': ate <= ref + 0.01}

@@ -357,8 +357,7 @@ class TrackerNode(Node):
             out = Path(self.output_dir) / 'tracker'
             out.mkdir(parents=True, exist_ok=True)
             write_tum_trajectory(out / 'trajectory.txt', [x.stamp_ns * 1e-9 for x in frames], self.session.map_poses())
-            stats = {**self.session.stats(), 'frames_rejected': self.input.rejected,
-                  **{f'frames_rejected_{k}': n for k, n in self.input.rejected_by.items()},
+            stats = {**self.session.stats(), 'frames_superseded': self.dropped, 'frames_rejected': self.input.rejected,
                      'frames_rejected_by_reason': dict(self.input.rejected_by)}
             (out / 'tracking_stats.json').write_text(json.dumps(stats, indent=2) + '\n')
             self.get_logger().info(f'trajectory saved to {out / "trajectory.txt"}')

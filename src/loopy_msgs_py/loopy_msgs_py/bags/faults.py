@@ -47,9 +47,10 @@ class FaultSpec:
     reason: str = ''                   # the frames_rejected_by_reason key rejected frames are counted under
     transport: str = 'raw'             # the image_transport a run of the graph on this bag needs
     frames: list[int] = field(default_factory=list)
+    extra: bool = False                # the faulty frames are sent besides the clean ones (copies), not instead
 
 
-def _clean(f: Frame, stamp_ns: int, compressed: bool, info=True) -> Emit:
+def _clean(f: Frame, stamp_ns: int, compressed: bool) -> Emit:
     st = ns_to_stamp(stamp_ns)
     fid = topics.CAMERA_OPTICAL_FRAME
     if compressed:
@@ -58,20 +59,9 @@ def _clean(f: Frame, stamp_ns: int, compressed: bool, info=True) -> Emit:
                                     frame_id=fid)
     else:
         color, depth = numpy_to_image(f.rgb, 'rgb8', st, fid), depth_to_image(f.depth, '16UC1', st, fid)
-    cam = intrinsics_to_camera_info(f.intrinsics, frame_id=fid) if info else None
-    if cam is not None:
-        cam.header.stamp = st
+    cam = intrinsics_to_camera_info(f.intrinsics, frame_id=fid)
+    cam.header.stamp = st
     return Emit(stamp_ns, color, depth, cam, f.gt_pose)
-
-
-def _raw_depth(values: np.ndarray, stamp_ns: int):
-    """A 32FC1 depth image carrying exactly these values (NaN, inf and negatives included)."""
-    return numpy_to_image(values.astype(np.float32), '32FC1', ns_to_stamp(stamp_ns), topics.CAMERA_OPTICAL_FRAME)
-
-
-def _depth_values(kind: str) -> Callable[[np.ndarray], np.ndarray]:
-    return {'nan': lambda d: np.full_like(d, np.nan), 'inf': lambda d: np.full_like(d, np.inf),
-            'negative': lambda d: -np.abs(d) - 0.5, 'zero': np.zeros_like}[kind]
 
 
 @dataclass
@@ -180,7 +170,7 @@ def _duplicate_stamps(src: Source):
         e.gt = None
     last = src.window[-1] + 1
     return FaultSpec('duplicate_stamps', 'frames sent twice with the same stamp', 'rejected', 'stamp_not_newer',
-                     frames=src.window), emits[:last] + dup + emits[last:]
+                     frames=src.window, extra=True), emits[:last] + dup + emits[last:]
 
 
 def _out_of_order(src: Source):
@@ -197,7 +187,7 @@ def _stamp_jump_back(src: Source):
     for e in again:
         e.gt = None
     return FaultSpec('stamp_jump_back', f'after the last frame the first {len(replay)} frames again, with their '
-                     'stamps (a bag played in a loop)', 'rejected', 'stamp_not_newer', frames=replay), \
+                     'stamps (a bag played in a loop)', 'rejected', 'stamp_not_newer', frames=replay, extra=True), \
         src.clean() + again
 
 
@@ -241,8 +231,9 @@ FAULTS: dict[str, Callable[[Source], tuple[FaultSpec, list[Emit]]]] = {
 
 def write_fault_bags(source: str | Path, out_dir: str | Path, at: int | None = None,
                      only: list[str] | None = None, max_frames: int = 0) -> list[Path]:
-    """One bag per fault under ``out_dir`` (``out_dir/<fault>/``, its sidecar ``fault.json`` inside), and
-    the references ``out_dir/clean/`` and ``out_dir/clean_compressed/`` without one, from the source's first ``max_frames`` frames (0: all)."""
+    """One bag per fault under ``out_dir`` (``out_dir/<fault>/``, its sidecar ``fault.json`` inside), and the
+    references ``out_dir/clean/`` and ``out_dir/clean_compressed/`` without one, from the source's first
+    ``max_frames`` frames (0: all)."""
     frames, intr = read_bag_frames(source)
     stamps = image_stamps(source)
     if len(stamps) != len(frames):
@@ -282,7 +273,7 @@ def write_fault_bags(source: str | Path, out_dir: str | Path, at: int | None = N
                               matrix_to_pose_stamped(e.gt, ns_to_stamp(e.stamp_ns), topics.MAP_FRAME), log_ns)
         sidecar = {'fault': spec.name, 'description': spec.description, 'outcome': spec.outcome,
                    'reason': spec.reason, 'image_transport': spec.transport, 'source': str(source),
-                   'frames': spec.frames, 'source_frames': len(frames)}
+                   'frames': spec.frames, 'extra_frames': spec.extra, 'source_frames': len(frames)}
         (path / 'fault.json').write_text(json.dumps(sidecar, indent=1) + '\n')
         written.append(path)
     return written
