@@ -172,6 +172,33 @@ def test_model_alignment_pulls_a_wrong_guess_onto_the_tsdf():
     assert align.align(frames[-1][0], np.zeros_like(frames[-1][1]), gt[-1], T, min_fitness=0.3) is None
 
 
+def test_model_alignment_stays_within_its_block_budget_and_keeps_aligning():
+    """Ten laps of a room grow an unbounded TSDF without end (bench/bench_soak.py); with a budget of blocks the
+    model is rebuilt from its newest frames, stays under the budget, and still pulls a wrong guess in."""
+    from loopy_msgs_py.synthetic.generate import SequenceSpec
+    from loopy_msgs_py.synthetic.renderer import RoomRenderer
+    from loopy_msgs_py.synthetic.room import build_room
+    from loopy_msgs_py.synthetic.trajectory import loop_trajectory
+    from loopy_tracker.motion_prior import ModelAlignment
+    intr = SequenceSpec().intrinsics()
+    renderer = RoomRenderer(build_room(0), intr)
+    gt = loop_trajectory(300)[::10]                       # a lap in 30 frames
+    frames = [renderer.render(T)[:2] for T in gt]
+    unbounded, bounded = ModelAlignment(intr, 0.01, 3.0), ModelAlignment(intr, 0.01, 3.0, max_blocks=1500)
+    sizes = []
+    for k, (rgb, depth) in enumerate(frames[:-1]):
+        for a in (unbounded, bounded):
+            a.align(rgb, depth, gt[k], gt[k - 1] if k else None, min_fitness=0.3)
+        sizes.append(bounded.model.voxel_grid.hashmap().size())
+    assert unbounded.model.voxel_grid.hashmap().size() > 2 * 1500 and bounded.rebuilds >= 1
+    assert max(sizes) <= 1500 + max(np.diff(sizes, prepend=0))   # over by at most one frame's new blocks
+    off = np.eye(4)
+    off[:3, 3] = [0.015, -0.01, 0.01]
+    for a in (unbounded, bounded):
+        T = a.align(*frames[-1], gt[-1] @ off, gt[-2], min_fitness=0.3)
+        assert T is not None and np.linalg.norm((np.linalg.inv(gt[-1]) @ T)[:3, 3]) < 0.013
+
+
 def test_tracking_and_mapping_sessions_agree_on_submaps_and_mapped_frames(bag_frames):
     """The tracker's decisions drive the mapper: same submap starts, same mapped frames, and a model."""
     frames, _ = bag_frames

@@ -58,6 +58,8 @@ class TrackingConfig:
     odometry_depth_max: float = 6.0  # m, depth beyond this is ignored by the odometry
     model_voxel: float = 0.01        # m, the 'model' method's TSDF voxel (Open3D dense SLAM's default)
     model_depth_max: float = 3.0     # m, depth the 'model' method integrates and aligns (Kinect-class noise beyond)
+    model_max_blocks: int = 9000     # voxel blocks the 'model' method's TSDF holds at most, below its initial
+                                     # capacity of 10,000, so it never grows (beyond, rebuilt from 50 frames)
     variance_floor: float = 1e-4     # m^2 added to the rendered variance (Eq. 3 divides by its root; held constant)
     mode: str = 'neural'             # 'neural': the prior refined by the solver; 'odometry': the prior alone
     solver: str = 'adam'             # 'adam' (paper) or 'gauss_newton' (Levenberg-Marquardt, see deviations)

@@ -11,6 +11,8 @@ so the guess does not accumulate frame-to-frame drift. bench/bench_motion_prior.
 """
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 import open3d as o3d
 import open3d.core as o3c
@@ -18,6 +20,7 @@ import open3d.core as o3c
 from loopy_msgs_py.camera_model import Intrinsics
 
 MODES = ('constant_velocity', 'odometry', 'previous')
+INITIAL_BLOCKS = 10000      # the model's hash map capacity: it doubles (with its memory) when exceeded
 METHODS = ('legacy', 'tensor', 'model')
 
 
@@ -32,19 +35,56 @@ class ModelAlignment:
     A frame is integrated when the next one arrives, at the pose tracking settled on (not the guess). The
     model lives in the first camera's frame: Open3D's frame-to-model tracking is not invariant to the world
     frame (100 frames of the bundled bag: ATE 2.2 cm with the world at the first camera, 6.5 cm with the
-    world turned 90 degrees about the camera's y axis, as a z-up map is), so poses are re-based on entry."""
+    world turned 90 degrees about the camera's y axis, as a z-up map is), so poses are re-based on entry.
 
-    def __init__(self, intr: Intrinsics, voxel: float, depth_max: float, depth_min: float = 0.1):
+    The model holds at most ``max_blocks`` voxel blocks (0: no limit): beyond, it is rebuilt from the newest
+    of the last ``REBUILD_FRAMES`` frames. Unbounded, its blocks grow with every surface that drift displaces: 10 laps of the
+    bundled bag live took the tracker from 1.2 to 2.1 GB, and its prior alone, on every 10th frame, from 0.9 to
+    4.2 GB (bench/bench_soak.py). One lap of the bundled bag fills 6,800 blocks, fr1/rpy's 718 frames 2,800."""
+
+    REBUILD_FRAMES = 50
+
+    def __init__(self, intr: Intrinsics, voxel: float, depth_max: float, depth_min: float = 0.1,
+                 max_blocks: int = 0):
         K = o3c.Tensor(intr.K.astype(np.float64))
-        device = o3c.Device('CPU:0')
-        self.depth_min, self.depth_max = depth_min, depth_max
-        self.model = o3d.t.pipelines.slam.Model(voxel, 16, 10000, o3c.Tensor(np.eye(4)), device)
-        self.input = o3d.t.pipelines.slam.Frame(intr.height, intr.width, K, device)
-        self.raycast = o3d.t.pipelines.slam.Frame(intr.height, intr.width, K, device)
+        self.device = o3c.Device('CPU:0')
+        self.voxel, self.depth_min, self.depth_max, self.max_blocks = voxel, depth_min, depth_max, max_blocks
+        self.model = self._new_model()
+        self.rebuilds = 0
+        self.recent: deque = deque(maxlen=self.REBUILD_FRAMES)   # (depth, colour, pose in model) to rebuild from
+        self.input = o3d.t.pipelines.slam.Frame(intr.height, intr.width, K, self.device)
+        self.raycast = o3d.t.pipelines.slam.Frame(intr.height, intr.width, K, self.device)
         self.criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in (6, 3, 1)]
         self.frames = 0
         self.pending = False        # the input frame holds the last frame, integrated at its final pose next time
         self.anchor: np.ndarray | None = None     # T_model<-world: the inverse of the first pose seen
+
+    def _new_model(self):
+        return o3d.t.pipelines.slam.Model(self.voxel, 16, INITIAL_BLOCKS, o3c.Tensor(np.eye(4)), self.device)
+
+    def _integrate(self, pose_in_model: np.ndarray) -> None:
+        """The input frame into the model at this pose. A full model is rebuilt from the newest frames, newest
+        first, until it holds half its blocks, so that rebuilds stay rare."""
+        if self.max_blocks and self.model.voxel_grid.hashmap().size() > self.max_blocks:
+            self.model = self._new_model()
+            self.rebuilds += 1
+            self.frames = 0
+            for depth, color, pose in reversed(self.recent):
+                if self.model.voxel_grid.hashmap().size() >= self.max_blocks // 2:
+                    break
+                self.input.set_data_from_image('depth', depth)
+                self.input.set_data_from_image('color', color)
+                self._integrate_input(pose)
+            self.input.set_data_from_image('depth', self.last[0])
+            self.input.set_data_from_image('color', self.last[1])
+        self._integrate_input(pose_in_model)
+        if self.max_blocks:
+            self.recent.append((*self.last, pose_in_model))
+
+    def _integrate_input(self, pose: np.ndarray) -> None:
+        self.model.update_frame_pose(self.frames, o3c.Tensor(pose))
+        self.model.integrate(self.input, 1000.0, self.depth_max, 8.0)
+        self.frames += 1
 
     def align(self, rgb_u8: np.ndarray, depth_m: np.ndarray, guess: np.ndarray, prev_pose: np.ndarray | None,
               min_fitness: float) -> np.ndarray | None:
@@ -57,12 +97,12 @@ class ModelAlignment:
         if self.anchor is None and prev_pose is not None:
             self.anchor = np.linalg.inv(prev_pose)
         if self.pending and prev_pose is not None:       # the input frame still holds the last frame
-            self.model.update_frame_pose(self.frames, o3c.Tensor(self.anchor @ prev_pose))
-            self.model.integrate(self.input, 1000.0, self.depth_max, 8.0)
-            self.frames += 1
+            self._integrate(self.anchor @ prev_pose)
         depth_mm = (np.where(np.isfinite(depth_m), depth_m, 0) * 1000).clip(0, 65535).astype(np.uint16)
-        self.input.set_data_from_image('depth', o3d.t.geometry.Image(o3c.Tensor(depth_mm)))
-        self.input.set_data_from_image('color', o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb_u8))))
+        self.last = (o3d.t.geometry.Image(o3c.Tensor(depth_mm)),
+                     o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb_u8))))
+        self.input.set_data_from_image('depth', self.last[0])
+        self.input.set_data_from_image('color', self.last[1])
         self.pending = True
         if self.frames == 0:
             return None
@@ -82,13 +122,14 @@ class ModelAlignment:
 class MotionPrior:
     def __init__(self, mode: str = 'constant_velocity', method: str = 'legacy',
                  iterations: tuple[int, ...] = (20, 10, 5), depth_min: float = 0.1, depth_max: float = 6.0,
-                 min_fitness: float = 0.3, model_voxel: float = 0.01, model_depth_max: float = 3.0):
+                 min_fitness: float = 0.3, model_voxel: float = 0.01, model_depth_max: float = 3.0,
+                 model_max_blocks: int = 0):
         if mode not in MODES:
             raise ValueError(f'tracking init must be one of {MODES}, got {mode!r}')
         if method not in METHODS:
             raise ValueError(f'odometry method must be one of {METHODS}, got {method!r}')
         self.mode, self.method, self.min_fitness = mode, method, min_fitness
-        self.model_voxel, self.model_depth_max = model_voxel, model_depth_max
+        self.model_voxel, self.model_depth_max, self.model_max_blocks = model_voxel, model_depth_max, model_max_blocks
         self._model: ModelAlignment | None = None
         self.model_failures = 0
         self.iterations = tuple(int(i) for i in iterations)
@@ -107,7 +148,8 @@ class MotionPrior:
     def from_config(tc) -> 'MotionPrior':
         """From a loopy_mapper.config.TrackingConfig."""
         return MotionPrior(tc.init, tc.odometry_method, depth_max=tc.odometry_depth_max,
-                           model_voxel=tc.model_voxel, model_depth_max=tc.model_depth_max)
+                           model_voxel=tc.model_voxel, model_depth_max=tc.model_depth_max,
+                           model_max_blocks=tc.model_max_blocks)
 
     def _rgbd(self, rgb_u8: np.ndarray, depth_m: np.ndarray):
         depth = np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32)
@@ -170,7 +212,8 @@ class MotionPrior:
             if self.method != 'model':
                 return guess
             if self._model is None:
-                self._model = ModelAlignment(intr, self.model_voxel, self.model_depth_max, self.depth_min)
+                self._model = ModelAlignment(intr, self.model_voxel, self.model_depth_max, self.depth_min,
+                                             self.model_max_blocks)
             aligned = self._model.align(rgb_u8, depth_m, guess, poses[-1] if poses else None, self.min_fitness)
             if aligned is None and poses:
                 self.model_failures += 1
