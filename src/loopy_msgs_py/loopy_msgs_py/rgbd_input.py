@@ -35,10 +35,11 @@ LOG_EVERY_S = 10.0
 
 
 class RGBDInput:
-    def __init__(self, node, callback: FrameCallback, hold: int = 150, on_skip: Callable[[int], None] | None = None):
+    def __init__(self, node, callback: FrameCallback, hold: int = 150,
+                 on_skip: Callable[[int, bool], None] | None = None):
         """Declares color_topic, depth_topic, camera_info_topic, image_transport, input_qos, sync_slop on
-        ``node``. ``on_skip(stamp_ns)``: a frame was rejected, or held until camera_info comes (a lockstep
-        tracker acknowledges it so that the player goes on). ``hold``: 5 s at 30 Hz."""
+        ``node``. ``on_skip(stamp_ns, held)``: a frame was rejected, or held until camera_info comes (a
+        lockstep tracker acknowledges it so that the player goes on). ``hold``: 5 s at 30 Hz."""
         transport = declare(node, 'image_transport', 'raw')
         if transport not in TRANSPORTS:
             raise ValueError(f"image_transport must be one of {sorted(TRANSPORTS)}, got {transport!r}")
@@ -88,7 +89,7 @@ class RGBDInput:
                            + note)
             self._last_log[reason] = now
         if stamp is not None and self.on_skip is not None:
-            self.on_skip(stamp)
+            self.on_skip(stamp, False)
 
     def _warn_once(self, key: tuple, text: str) -> None:
         if key not in self._reported:
@@ -141,7 +142,7 @@ class RGBDInput:
                              'frame')
             self.held.append((stamp, rgb, d))
             if self.on_skip is not None:
-                self.on_skip(stamp)
+                self.on_skip(stamp, True)
             return
         self._deliver(stamp, rgb, d)
 

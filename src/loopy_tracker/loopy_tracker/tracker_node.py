@@ -87,6 +87,7 @@ class TrackerNode(Node):
         self.create_subscription(Float32MultiArray, topics.relative(topics.ACTIVE_SUBMAP_DECODERS),
                                  self._on_decoders, latched)
         self.create_subscription(PoseArray, topics.relative(topics.CORRECTIONS), self._on_corrections, latched)
+        self.acked_early: set[int] = set()   # lockstep: stamps acknowledged when the input held them
         self.input = RGBDInput(self, self._on_frame, on_skip=self._on_skipped_frame)
         odom_topic = d('odom_topic', '')
         max_gap = float(d('odom_max_gap_s', 0.2))
@@ -136,10 +137,17 @@ class TrackerNode(Node):
             self.session.skip()
         self.queue.append((stamp_ns, rgb, depth, intr))
 
-    def _on_skipped_frame(self, stamp_ns: int) -> None:
-        """A frame rejected or held by the input: lockstep acknowledges it, so the player goes on."""
-        if self.lockstep:
+    def _on_skipped_frame(self, stamp_ns: int, held: bool) -> None:
+        """A frame rejected or held by the input: lockstep acknowledges it, so the player goes on (a held frame
+        is not acknowledged again when it is tracked)."""
+        if not self.lockstep:
+            return
+        if held or stamp_ns not in self.acked_early:
             self.ack_pub.publish(Header(stamp=ns_to_stamp(stamp_ns)))
+        if held:
+            self.acked_early.add(stamp_ns)
+        else:
+            self.acked_early.discard(stamp_ns)
 
     def _on_model_cloud(self, msg: PointCloud2) -> None:
         try:
@@ -337,8 +345,9 @@ class TrackerNode(Node):
         if self.tf_pubs is not None:
             self._publish_tf(f, stamp, self.camera_frame or self.input.frame_id or topics.CAMERA_OPTICAL_FRAME)
         self._publish_path(stamp)
-        if self.lockstep:
+        if self.lockstep and stamp_ns not in self.acked_early:
             self.ack_pub.publish(Header(stamp=stamp))
+        self.acked_early.discard(stamp_ns)
         if f.fallback == 'no model yet':
             self.get_logger().warning(f'frame {f.index}: no model yet, pose from the motion prior only')
         if f.index % 30 == 0:
