@@ -15,7 +15,7 @@ import numpy as np
 import open3d as o3d
 import torch
 
-from loopy_mapper.config import load_preset
+from loopy_msgs_py.slam_config import load_preset
 from loopy_mapper.decoders import make_decoders
 from loopy_mapper.frame import prepare_frame
 from loopy_mapper.mapping import Mapper

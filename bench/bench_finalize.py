@@ -14,7 +14,7 @@ import time
 
 import torch
 
-from loopy_mapper.config import load_preset
+from loopy_msgs_py.slam_config import load_preset
 from loopy_mapper.mapping_session import MappingSession
 from loopy_mapper.submap import needs_new_submap
 from loopy_msgs_py.bags.bag_io import read_bag_frames, read_ground_truth

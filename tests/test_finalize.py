@@ -4,7 +4,7 @@ import pytest
 import torch
 from safetensors.numpy import load_file
 
-from loopy_mapper.config import load_preset
+from loopy_msgs_py.slam_config import load_preset
 from loopy_mapper.decoders import Decoders
 from loopy_mapper.finalize import StoredFrame, fuse_submaps, mesh_from_depth, refine, render_views
 from loopy_mapper.mapping_session import MappingSession

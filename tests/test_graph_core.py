@@ -5,7 +5,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from conftest import BUNDLED_BAG
-from loopy_mapper.config import load_preset
+from loopy_msgs_py.slam_config import load_preset
 from loopy_msgs_py.frames import OPTICAL_IN_BASE
 from loopy_mapper.decoders import Decoders, make_decoders
 from loopy_mapper.frame import prepare_frame
@@ -204,7 +204,7 @@ def test_tracking_and_mapping_sessions_agree_on_submaps_and_mapped_frames(bag_fr
     frames, _ = bag_frames
     cfg = load_preset('cpu', {'tracking_mode': 'neural', 'tracking_iters': 3, 'mapping_iters': 3,
                                 'mapping_first_iters': 5})
-    tracking = TrackingSession(cfg, submap_translation_m=0.3, submap_rotation_deg=20.0)
+    tracking = TrackingSession(cfg)
     mapping = MappingSession(cfg)
     for k, f in enumerate(frames):
         tf = tracking.track(f.rgb, f.depth, f.intrinsics, int(f.stamp * 1e9))

@@ -5,7 +5,8 @@ from scipy.spatial.transform import Rotation
 
 from loopy_loop_closer.place_recognition import PlaceRecognizer, orb_descriptors
 from loopy_loop_closer.pose_graph import SubmapPoseGraph
-from loopy_loop_closer.registration import Constraint, RegistrationConfig, prefilter, register
+from loopy_loop_closer.registration import Constraint, prefilter, register
+from loopy_msgs_py.slam_config import RegistrationConfig
 from loopy_loop_closer.submap_surface import SubmapSurface
 from loopy_loop_closer.vocabulary import DEFAULT_VOCABULARY, Vocabulary
 from loopy_msgs_py.synthetic.generate import SequenceSpec
@@ -91,7 +92,8 @@ def test_a_loop_whose_ransac_rotation_disagrees_with_the_estimate_skips_icp(room
     """The plausibility rule (deviation 24) is applied to RANSAC's result before ICP, its costly part: with
     corrections that predict a 60 deg turn between the submaps, the registration is counted implausible
     and no edge comes back; with corrections that agree, the same pair gives its edge."""
-    from loopy_loop_closer.session import LoopCloserSession, LoopClosureConfig, SubmapRecord
+    from loopy_loop_closer.session import LoopCloserSession, SubmapRecord
+    from loopy_msgs_py.slam_config import LoopClosureConfig
     rend, P, intr = room
     session = LoopCloserSession(LoopClosureConfig(), Vocabulary.load(DEFAULT_VOCABULARY))
     drift = pose((0.12, -0.04, 0.08), (1.0, 4.0, -2.0))

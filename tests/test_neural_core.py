@@ -4,7 +4,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from loopy_mapper.config import load_preset
+from loopy_msgs_py.slam_config import load_preset
 from loopy_mapper.decoders import Decoders, make_decoders
 from loopy_mapper.frame import prepare_frame, r_add_from_gradient, sample_pixels
 from loopy_mapper.mapping import Mapper, world_rays

@@ -12,6 +12,7 @@ from loopy_msgs_py.conversions.image import depth_to_image, numpy_to_compressed,
 from loopy_msgs_py.conversions.pose import matrix_to_pose, ns_to_stamp, pose_stamped_to_matrix, stamp_to_ns
 from loopy_msgs_py.evaluation.trajectory_metrics import read_tum_trajectory
 from loopy_msgs_py.presets import preset_file
+from loopy_msgs_py.slam_config import load_preset
 from test_dds_processes import rclpy_node, start, stop  # noqa: F401  (rclpy_node is a fixture)
 
 
@@ -206,11 +207,24 @@ def test_tracker_parameters_are_described_read_only_or_live(tmp_path, ros_env, r
             time.sleep(0.05)
         assert future.done()
         return future.result()
-    names = ['publish_tf', 'lockstep', 'odom_max_gap_s', 'tracking_iters']
+    names = ['publish_tf', 'lockstep', 'odom_max_gap_s', 'tracking_iters', 'tracking.huber_delta', 'bow_top_k',
+             'submap_rotation_deg']
     described = {d.name: d for d in wait(client.describe_parameters(names)).descriptors}
     assert not described['publish_tf'].read_only and 'run time' in described['publish_tf'].description
     assert described['lockstep'].read_only and described['tracking_iters'].read_only
     assert described['odom_max_gap_s'].floating_point_range[0].to_value == 10.0
+    # the configuration's keys are declared from it, given or not: its description, type and range
+    cfg = load_preset('cpu')
+    for name in ('tracking_iters', 'tracking.huber_delta', 'bow_top_k', 'submap_rotation_deg'):
+        value, doc, (lo, hi) = cfg.spec(name)
+        d = described[name]
+        assert d.description == doc and d.read_only, (name, d)
+        ranges = d.integer_range if isinstance(value, int) else d.floating_point_range
+        assert (ranges[0].from_value, ranges[0].to_value) == (lo, hi), (name, d)
+    declared = wait(client.list_parameters([], 10)).result.names
+    assert set(cfg.names()) <= set(declared), sorted(set(cfg.names()) - set(declared))
+    got = wait(client.get_parameters(['bow_top_k', 'tracking.huber_delta'])).values
+    assert (got[0].integer_value, got[1].double_value) == (2, 3.0)        # the preset's, and the default
     results = wait(client.set_parameters([Parameter('lockstep', value=False), Parameter('publish_tf', value=False),
                                           Parameter('odom_max_gap_s', value=50.0)])).results
     assert not results[0].successful and 'read-only' in results[0].reason

@@ -33,6 +33,8 @@ def test_loopy_offline_writes_trajectory_map_mesh_renders_and_metrics(tmp_path, 
 def test_loopy_offline_rejects_unknown_parameter(tmp_path, small_bag):
     r = run_exe('loopy-offline', str(small_bag), '--out', str(tmp_path), '--set', 'tracking.nope=1', check=False)
     assert r.returncode != 0 and 'unknown parameter tracking.nope' in r.stderr
+    r = run_exe('loopy-offline', str(small_bag), '--out', str(tmp_path), '--set', 'tracking_itres=1', check=False)
+    assert r.returncode != 0 and 'unknown parameter tracking_itres' in r.stderr
 
 
 def test_the_pipeline_imports_no_ros():

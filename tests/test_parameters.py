@@ -1,9 +1,8 @@
 """Configuration values from ROS parameters: typed, and wrong types named (ROS-free)."""
 import pytest
 
-from loopy_loop_closer.session import LoopClosureConfig
-from loopy_mapper.config import SlamConfig, load_preset
-from loopy_msgs_py.presets import NAMES, coerce, preset_keys, preset_params
+from loopy_msgs_py.presets import NAMES, coerce, preset_params
+from loopy_msgs_py.slam_config import SlamConfig, load_preset
 
 
 @pytest.mark.parametrize('value,like,want', [
@@ -29,13 +28,31 @@ def test_configs_reject_wrong_types_by_name():
     with pytest.raises(ValueError, match='unknown parameter tracking.huber'):
         SlamConfig().apply({'tracking.huber': 1.0})
     with pytest.raises(ValueError, match='parameter bow_top_k'):
-        LoopClosureConfig.from_params({'bow_top_k': 'many'})
+        SlamConfig().apply({'bow_top_k': 'many'})
+    with pytest.raises(ValueError, match=r'parameter bow_top_k: 0 is outside \[1, 1000\]'):
+        SlamConfig().apply({'bow_top_k': 0})
+    with pytest.raises(ValueError, match='unknown parameter loop.registration.voxels'):
+        SlamConfig().apply({'loop.registration.voxels': 0.1})
     assert SlamConfig().apply({'tracking.iters': 7.0}).tracking.iters == 7
 
 
 def test_every_shipped_preset_loads_and_its_keys_are_read():
     for name in NAMES:
         load_preset(name)
-        LoopClosureConfig.from_params(preset_params(name))
-    tracker_own = {'lockstep_model_lag', 'submap_translation_m', 'submap_rotation_deg'}
-    assert preset_keys() <= SlamConfig.keys() | LoopClosureConfig.keys() | tracker_own
+        assert set(preset_params(name)) <= SlamConfig.keys(), name
+
+
+def test_one_configuration_tree_describes_every_key():
+    """Each tunable of the three sessions is declared once, with a description, under one ROS name; a value
+    outside its range is refused by the configuration, as the node's descriptor refuses it."""
+    cfg = load_preset('cpu')
+    names = cfg.names()
+    assert len(names) == len(set(names)) and {'bow_top_k', 'submap_translation_m', 'lockstep_model_lag',
+                                              'tracking_iters', 'tracking.huber_delta', 'fpfh_voxel_m'} <= set(names)
+    for name in names:
+        value, doc, lo_hi = cfg.spec(name)
+        assert doc, name
+        assert lo_hi is None or lo_hi[0] <= value <= lo_hi[1], name
+    assert cfg.loop.top_k == 2 and cfg.submaps.translation_m == 0.3 and cfg.tracking.lockstep_model_lag == 4
+    with pytest.raises(ValueError, match='outside'):
+        SlamConfig().apply({'submap_rotation_deg': 270})

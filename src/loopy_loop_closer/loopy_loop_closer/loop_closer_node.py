@@ -35,8 +35,9 @@ from loopy_msgs_py.graph_reset import offer_graph_reset
 from loopy_msgs_py.node_diagnostics import OK, NodeDiagnostics
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node, settle_parameters
 from loopy_msgs_py.rgbd_input import RGBDInput
+from loopy_msgs_py.slam_config import load_preset
 
-from .session import LoopClosureConfig, LoopCloserSession
+from .session import LoopCloserSession
 from .vocabulary import DEFAULT_VOCABULARY, Vocabulary
 
 
@@ -49,7 +50,9 @@ class LoopCloserNode(Node):
         state_dir = d('state_dir', str(Path(output_dir) / 'loop_closer') if output_dir else '')
         vocabulary = Vocabulary.load(d('vocabulary', str(DEFAULT_VOCABULARY)))
         self.map_frame = d('map_frame', topics.MAP_FRAME)
-        cfg = LoopClosureConfig.from_params(parameters_dict(self))
+        params = parameters_dict(self)
+        config = load_preset(str(params.get('preset', 'cpu')), params)
+        cfg = config.loop
         self.session = LoopCloserSession(cfg, vocabulary, Path(state_dir) if state_dir else None)
         self.images: dict[int, tuple] = {}
         self.poses: dict[int, tuple[int, np.ndarray]] = {}
@@ -60,7 +63,7 @@ class LoopCloserNode(Node):
         self.create_subscription(PoseStamped, topics.relative(topics.TRACKED_FRAMES), self._on_pose,
                                  topics.stream_qos())
         self.input = RGBDInput(self, self._on_frame)
-        settle_parameters(self, LoopClosureConfig.keys())
+        settle_parameters(self, config)
         NodeDiagnostics(self, 'loop closure', lambda: (OK, 'running', self.session.status()))
         self.create_timer(0.2, self._poll)
         self.create_service(Trigger, '~/optimize', self._srv_optimize)

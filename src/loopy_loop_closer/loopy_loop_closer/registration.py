@@ -7,21 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
+from loopy_msgs_py.slam_config import RegistrationConfig
+
 REG = o3d.pipelines.registration
-
-
-@dataclass
-class RegistrationConfig:
-    voxel: float = 0.05                 # FPFH / RANSAC downsampling (m)
-    ransac_distance: float = 0.075      # 1.5 x voxel
-    ransac_iterations: int = 50000      # the supplementary: 50K / 0.95 loses little against 10M / 0.99999
-    ransac_confidence: float = 0.95
-    edge_length: float = 0.9
-    icp_distance: float = 0.05          # epsilon of the paper's correspondence sets
-    icp_iterations: int = 30
-    min_fitness: float = 0.05           # below this the result is degenerate (no overlap) and dropped
-    min_correspondences: int = 100
-    seed: int = 0
 
 
 @dataclass

@@ -18,60 +18,18 @@ import numpy as np
 import open3d as o3d
 
 from loopy_msgs_py.camera_model import Intrinsics
-from loopy_msgs_py.presets import coerce
 from loopy_msgs_py.rotation import rotation_angle_deg
+from loopy_msgs_py.slam_config import LoopClosureConfig
 
 from .place_recognition import PlaceRecognizer
 from .pose_graph import PGOResult, SubmapPoseGraph
-from .registration import (Constraint, RegistrationConfig, Surface, coarse_alignment, prefilter, refine_alignment,
+from .registration import (Constraint, Surface, coarse_alignment, prefilter, refine_alignment,
                            registrable)
 from .submap_surface import SubmapSurface
 from .vocabulary import Vocabulary
 
 
 COARSE_ROTATION_MARGIN_DEG = 10.0   # how far ICP might still turn a RANSAC result (it moves a few degrees)
-
-@dataclass
-class LoopClosureConfig:
-    top_k: int = 4
-    min_gap: int = 2
-    prefilter: bool = False
-    sigma_min: float = 0.15
-    f_min: float = 0.1
-    l_min: float = 0.25
-    loop_lambda: float = 5.0
-    voxel_size: float = 5.0 / 512
-    truncation: float = 0.04
-    workers: int = 1
-    # a loop edge whose rotation disagrees with the current estimate by more than this is a mis-registration
-    # (symmetric rooms give 90/180 deg alignments with good fitness); see docs/deviations.md
-    max_rotation_deg: float = 30.0
-    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
-
-    ALIASES = {'bow_top_k': 'top_k', 'min_submap_gap': 'min_gap', 'prefilter': 'prefilter', 'sigma_min': 'sigma_min',
-               'f_min': 'f_min', 'l_min': 'l_min', 'loop_lambda': 'loop_lambda', 'tsdf_voxel_m': 'voxel_size',
-               'tsdf_truncation_m': 'truncation', 'registration_workers': 'workers',
-               'loop_max_rotation_deg': 'max_rotation_deg'}
-    REGISTRATION_ALIASES = {'ransac_iterations': 'ransac_iterations', 'ransac_confidence': 'ransac_confidence',
-                            'fpfh_voxel_m': 'voxel'}
-
-    @staticmethod
-    def keys() -> set[str]:
-        return set(LoopClosureConfig.ALIASES) | set(LoopClosureConfig.REGISTRATION_ALIASES)
-
-    @staticmethod
-    def from_params(params: dict) -> 'LoopClosureConfig':
-        cfg = LoopClosureConfig()
-        for key, value in params.items():
-            if key in LoopClosureConfig.ALIASES:
-                name = LoopClosureConfig.ALIASES[key]
-                setattr(cfg, name, coerce(key, value, getattr(cfg, name)))
-            elif key in LoopClosureConfig.REGISTRATION_ALIASES:
-                name = LoopClosureConfig.REGISTRATION_ALIASES[key]
-                setattr(cfg.registration, name, coerce(key, value, getattr(cfg.registration, name)))
-        if cfg.top_k < 1 or cfg.min_gap < 1 or not 0 <= cfg.l_min <= 1:
-            raise ValueError(f'bad loop closure parameters: top_k {cfg.top_k}, min_gap {cfg.min_gap}, l_min {cfg.l_min}')
-        return cfg
 
 
 @dataclass

@@ -9,7 +9,7 @@ import torch
 
 from loopy_msgs_py.camera_model import Intrinsics
 
-from .config import PointCloudConfig
+from loopy_msgs_py.slam_config import PointCloudConfig
 
 
 def gradient_magnitude(rgb_u8: np.ndarray) -> np.ndarray:

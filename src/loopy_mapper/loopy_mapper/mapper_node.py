@@ -41,7 +41,7 @@ from loopy_msgs_py.node_diagnostics import OK, WARN, NodeDiagnostics
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node, settle_parameters
 from loopy_msgs_py.rgbd_input import RGBDInput
 
-from .config import SlamConfig, load_preset
+from loopy_msgs_py.slam_config import load_preset
 from .mapping_session import MappingSession
 
 
@@ -78,7 +78,7 @@ class MapperNode(Node):
                                  topics.stream_qos())
         self.create_subscription(PoseArray, topics.relative(topics.CORRECTIONS), self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame, hold=self.max_pending)
-        settle_parameters(self, SlamConfig.keys())
+        settle_parameters(self, cfg)
         NodeDiagnostics(self, 'mapping', self._health)
         # its own callback group: the default group stays free while finalize awaits its worker
         self.create_service(Trigger, '~/finalize', self._srv_finalize, callback_group=MutuallyExclusiveCallbackGroup())

@@ -20,7 +20,7 @@ from loopy_msgs_py.synthetic.renderer import RoomRenderer
 from loopy_msgs_py.synthetic.room import build_room
 from loopy_msgs_py.synthetic.trajectory import loop_trajectory
 
-from .config import SlamConfig
+from loopy_msgs_py.slam_config import SlamConfig
 from .decoders import PRETRAINED_GEOMETRY, Decoders
 from .frame import prepare_frame
 from .mapping import Keyframe, RayPool, add_points

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from scipy.ndimage import distance_transform_edt
 
-from .config import RenderConfig
+from loopy_msgs_py.slam_config import RenderConfig
 from .decoders import Decoders
 from .neural_point_cloud import Neighbours, NeuralPointCloud
 

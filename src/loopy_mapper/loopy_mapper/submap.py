@@ -17,7 +17,7 @@ import numpy as np
 
 from loopy_msgs_py.rotation import rotation_angle_deg
 
-from .config import SlamConfig
+from loopy_msgs_py.slam_config import SlamConfig
 from .decoders import Decoders
 from .frame import PreparedFrame
 from .mapping import Mapper

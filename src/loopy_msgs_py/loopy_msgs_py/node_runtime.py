@@ -4,7 +4,7 @@ from __future__ import annotations
 import difflib
 import signal
 import sys
-from typing import Callable, Iterable
+from typing import Callable
 
 from .process_env import apply_ros_environment
 
@@ -89,12 +89,12 @@ def declare(node, name: str, default):
     return coerce(name, node.get_parameter(name).value, default)
 
 
-def reject_unknown_parameters(node, config_keys: Iterable[str] = ()) -> None:
+def reject_unknown_parameters(node) -> None:
     """Refuse to start on a parameter that nothing reads, most likely a typo that would otherwise be
-    ignored without a word. Known: what the node declared, its configuration's keys, every shipped preset's
-    keys (one preset file configures the whole graph) and rclpy's own."""
-    from .presets import preset_keys
-    known = _declared(node) | set(config_keys) | preset_keys() | ROS_PARAMETERS
+    ignored without a word. Known: what the node declared, the configuration's keys (one preset file
+    configures the whole graph, so every node knows all of them) and rclpy's own."""
+    from .slam_config import SlamConfig
+    known = _declared(node) | SlamConfig.keys() | ROS_PARAMETERS
     unknown = sorted(set(parameters_dict(node)) - known)
     if unknown:
         def hint(name: str) -> str:
@@ -104,26 +104,29 @@ def reject_unknown_parameters(node, config_keys: Iterable[str] = ()) -> None:
                          'docs/interfaces.md lists every node\'s parameters')
 
 
-def settle_parameters(node, config_keys: Iterable[str] = (), runtime: dict[str, Callable] | None = None) -> None:
-    """The end of a node's start-up: unknown parameters are refused (reject_unknown_parameters), and every
-    parameter gets a descriptor (its type, a description, a range where one exists) and is read-only,
+def settle_parameters(node, cfg, runtime: dict[str, Callable] | None = None) -> None:
+    """The end of a node's start-up: unknown parameters are refused (reject_unknown_parameters); every
+    configuration key of ``cfg`` (a SlamConfig) is declared with its value, and every parameter gets a
+    descriptor (its type, its description and range: the configuration's for its keys) and is read-only,
     except those in ``runtime``, whose callback applies a new value (returning an error text refuses it)."""
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
     from .parameter_docs import DESCRIPTIONS, RANGES
-    reject_unknown_parameters(node, config_keys)
+    reject_unknown_parameters(node)
     runtime = runtime or {}
-    for name, p in parameters_dict(node).items():
-        if name in ROS_PARAMETERS or p is None:
-            continue
-        desc = ParameterDescriptor(name=name, read_only=name not in runtime,
-                                   description=DESCRIPTIONS.get(name, 'configuration key (docs/interfaces.md)'))
-        lo_hi = RANGES.get(name)
-        if lo_hi is not None and isinstance(p, float):
+    given = parameters_dict(node)
+    # configuration keys: the effective value, typed as the configuration types it (20 -> 20.0)
+    specs = {name: cfg.spec(name) for name in {*cfg.names(), *(set(given) & cfg.keys())}}
+    specs.update({name: (value, DESCRIPTIONS.get(name, ''), RANGES.get(name)) for name, value in given.items()
+                  if name not in specs and name not in ROS_PARAMETERS and value is not None})
+    for name, (value, doc, lo_hi) in specs.items():
+        desc = ParameterDescriptor(name=name, read_only=name not in runtime, description=doc)
+        if lo_hi is not None and isinstance(value, float):
             desc.floating_point_range = [FloatingPointRange(from_value=float(lo_hi[0]), to_value=float(lo_hi[1]))]
-        elif lo_hi is not None and isinstance(p, int) and not isinstance(p, bool):
+        elif lo_hi is not None and isinstance(value, int) and not isinstance(value, bool):
             desc.integer_range = [IntegerRange(from_value=int(lo_hi[0]), to_value=int(lo_hi[1]), step=0)]
-        node.undeclare_parameter(name)
-        node.declare_parameter(name, p, desc)
+        if node.has_parameter(name):
+            node.undeclare_parameter(name)
+        node.declare_parameter(name, value, desc)
 
     def on_set(params) -> SetParametersResult:
         for param in params:

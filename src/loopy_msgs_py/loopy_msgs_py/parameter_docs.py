@@ -1,13 +1,11 @@
 """What each node's own parameter means, for its ParameterDescriptor (``ros2 param describe``); configuration
-keys (presets, ``section.field``) are described by loopy_mapper.config and docs/interfaces.md. Ranges where
+keys (presets, ``section.field``) are described by loopy_msgs_py.slam_config, where they are declared. Ranges where
 a value outside one is a mistake."""
 from __future__ import annotations
 
 DESCRIPTIONS = {
-    'device': 'torch device: cpu or cuda',
     'threads': 'torch intra-op threads of this process',
     'output_dir': 'where the node saves on shutdown ("" = nowhere)',
-    'preset': 'preset a configuration key falls back to: cpu, tum, replica, scannet',
     'color_topic': 'colour image topic (sensor_msgs/Image, or its /compressed twin)',
     'depth_topic': 'depth image topic registered to colour (16UC1 mm or 32FC1 m)',
     'camera_info_topic': 'colour camera_info topic',
@@ -15,7 +13,6 @@ DESCRIPTIONS = {
     'input_qos': 'camera input QoS: sensor, reliable or latched',
     'sync_slop': 's: most colour/depth stamp difference that still pairs',
     'lockstep': 'track every frame in order and ack it (bag regression) instead of the newest only',
-    'lockstep_model_lag': 'frames: lockstep tracks frame j against the model of the last frame mapped before j - lag',
     'ack_topic': 'lockstep: where the tracker acks each frame for the player',
     'model_timeout': 's: lockstep wait for the model of the last mapped frame',
     'map_frame': 'TF frame of the map (z-up)',
@@ -27,8 +24,6 @@ DESCRIPTIONS = {
     'odom_topic': 'nav_msgs/Odometry of the base from another source, the motion prior ("" = none)',
     'odom_max_gap_s': 's: odometry samples further apart or older than this are stale (may change at run time)',
     'initial_pose_topic': 'PoseWithCovarianceStamped: the base start pose in map, before the first frame ("" = none)',
-    'submap_translation_m': 'm: a new submap starts beyond this translation from its keyframe',
-    'submap_rotation_deg': 'deg: a new submap starts beyond this rotation from its keyframe',
     'max_pending_frames': 'frames waiting for their pose before the oldest are dropped',
     'save_dir': 'where save_map and shutdown write (default output_dir/mapper)',
     'finalize_threads': 'torch threads during finalize',
@@ -37,7 +32,6 @@ DESCRIPTIONS = {
 }
 
 RANGES = {
-    'threads': (1, 256), 'finalize_threads': (1, 256), 'sync_slop': (0.0, 1.0), 'lockstep_model_lag': (0, 1000),
-    'model_timeout': (0.0, 86400.0), 'odom_max_gap_s': (0.0, 10.0), 'submap_translation_m': (0.0, 100.0),
-    'submap_rotation_deg': (0.0, 180.0), 'max_pending_frames': (1, 100000),
+    'threads': (1, 256), 'finalize_threads': (1, 256), 'sync_slop': (0.0, 1.0),
+    'model_timeout': (0.0, 86400.0), 'odom_max_gap_s': (0.0, 10.0), 'max_pending_frames': (1, 100000),
 }

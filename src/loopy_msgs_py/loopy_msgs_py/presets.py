@@ -25,12 +25,6 @@ def preset_params(name: str) -> dict:
     return data.get('/**', {}).get('ros__parameters', {})
 
 
-def preset_keys() -> set[str]:
-    """Every key the shipped presets set: the graph's shared vocabulary, as one preset file configures all
-    nodes."""
-    return {k for name in NAMES for k in preset_params(name)}
-
-
 def coerce(key: str, value, like):
     """``value`` as the type of ``like`` (a configuration default), or a ValueError naming the parameter:
     ROS parameters arrive typed from YAML or ``-p`` (3, 3.0, 'true', ...), and a wrong type must not be

@@ -146,7 +146,7 @@ class MotionPrior:
 
     @staticmethod
     def from_config(tc) -> 'MotionPrior':
-        """From a loopy_mapper.config.TrackingConfig."""
+        """From a loopy_msgs_py.slam_config.TrackingConfig."""
         return MotionPrior(tc.init, tc.odometry_method, depth_max=tc.odometry_depth_max,
                            model_voxel=tc.model_voxel, model_depth_max=tc.model_depth_max,
                            model_max_blocks=tc.model_max_blocks)

@@ -26,13 +26,12 @@ import cv2
 import numpy as np
 import torch
 
-from loopy_mapper.config import load_preset
+from loopy_msgs_py.slam_config import SlamConfig, load_preset
 from loopy_mapper.frame import prepare_frame
 from loopy_mapper.mapping_session import MappingSession
 from loopy_mapper.rendering import render_frame
 from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.evaluation.run_score import finalize_metrics, score_run
-from loopy_msgs_py.presets import preset_params
 
 from .session import TrackingSession
 
@@ -61,22 +60,23 @@ def open_frames(path: str, max_frames: int = 0):
 def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu', max_frames: int = 0,
                 render_every: int = 50, overrides: dict | None = None, tracking: str | None = None,
                 loop_closure: bool = True, deterministic: bool = False, finalize: bool = True, log=print) -> dict:
-    params = {**preset_params(preset), **(overrides or {})}
+    unknown = sorted(set(overrides or {}) - SlamConfig.keys())
+    if unknown:
+        raise ValueError(f'unknown parameter {", ".join(unknown)} (loopy_msgs_py.slam_config lists the keys)')
     cfg = load_preset(preset, overrides)
     cfg.device = device
     if tracking:
         cfg.tracking.mode = tracking
     torch.manual_seed(cfg.seed)
     out.mkdir(parents=True, exist_ok=True)
-    lag = int(params.get('lockstep_model_lag', 0))
-    tracker = TrackingSession(cfg, float(params.get('submap_translation_m', 0.3)),
-                              float(params.get('submap_rotation_deg', 20.0)))
+    lag = cfg.tracking.lockstep_model_lag
+    tracker = TrackingSession(cfg)
     mapper = MappingSession(cfg)
     closer = None
     if loop_closure:
-        from loopy_loop_closer.session import LoopClosureConfig, LoopCloserSession
+        from loopy_loop_closer.session import LoopCloserSession
         from loopy_loop_closer.vocabulary import DEFAULT_VOCABULARY, Vocabulary
-        closer = LoopCloserSession(LoopClosureConfig.from_params(params), Vocabulary.load(str(DEFAULT_VOCABULARY)))
+        closer = LoopCloserSession(cfg.loop, Vocabulary.load(str(DEFAULT_VOCABULARY)))
 
     def correct(corrections) -> None:
         """The loop closer's corrections to the tracker and the mapper, as the nodes apply them."""

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from loopy_mapper.config import SlamConfig
+from loopy_msgs_py.slam_config import SlamConfig
 from loopy_mapper.decoders import Decoders
 from loopy_mapper.frame import prepare_frame
 from loopy_mapper.mapping import preload_optimizer_runtime
@@ -57,14 +57,13 @@ class Model:
 
 
 class TrackingSession:
-    def __init__(self, cfg: SlamConfig, submap_translation_m: float = 0.3, submap_rotation_deg: float = 20.0,
-                 start_pose: np.ndarray | None = None):
+    def __init__(self, cfg: SlamConfig, start_pose: np.ndarray | None = None):
         if cfg.tracking.mode not in TRACKING_MODES:
             raise ValueError(f'tracking_mode must be one of {TRACKING_MODES}, got {cfg.tracking.mode!r}')
         self.cfg = cfg
         if cfg.tracking.mode == 'neural' and cfg.tracking.solver == 'adam':
             preload_optimizer_runtime()
-        self.theta, self.sigma = submap_translation_m, submap_rotation_deg
+        self.theta, self.sigma = cfg.submaps.translation_m, cfg.submaps.rotation_deg
         self.tracker = FrameTracker(cfg)
         self.prior = MotionPrior.from_config(cfg.tracking)
         # the first camera pose in map: the base (x forward, z up) at the identity, unless given

@@ -26,7 +26,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray, Header
 
-from loopy_mapper.config import SlamConfig, load_preset
+from loopy_msgs_py.slam_config import load_preset
 from loopy_msgs_py import topics
 from loopy_msgs_py.conversions import ConversionError
 from loopy_msgs_py.conversions.model import msg_to_cloud_state, multiarray_to_tensors
@@ -55,8 +55,6 @@ class TrackerNode(Node):
         self.output_dir = d('output_dir', '')
         self.lockstep = bool(d('lockstep', False))
         self.model_wait = float(d('model_timeout', 300.0))
-        # lockstep: frame j is tracked against a model that includes every frame mapped before j - lag
-        self.model_lag = int(d('lockstep_model_lag', 0))
         self.map_frame = d('map_frame', topics.MAP_FRAME)
         self.odom_frame = d('odom_frame', topics.ODOM_FRAME)
         self.base_frame = d('base_frame', topics.BASE_FRAME)
@@ -66,8 +64,10 @@ class TrackerNode(Node):
         params = parameters_dict(self)
         cfg = load_preset(str(params.get('preset', 'cpu')), params)
         cfg.device = self.device
-        self._session_args = (cfg, float(d('submap_translation_m', 0.3)), float(d('submap_rotation_deg', 20.0)))
-        self.session = TrackingSession(*self._session_args, camera_start_pose(self.T_base_cam))
+        self.cfg = cfg
+        # lockstep: frame j is tracked against a model that includes every frame mapped before j - lag
+        self.model_lag = cfg.tracking.lockstep_model_lag
+        self.session = TrackingSession(cfg, camera_start_pose(self.T_base_cam))
         self.last_base: tuple[int, object] | None = None    # (stamp_ns, T_odom<-base) of the last frame
         self.queue: deque = deque()
         self.dropped = 0
@@ -98,7 +98,7 @@ class TrackerNode(Node):
         if pose_topic:
             self.create_subscription(PoseWithCovarianceStamped, pose_topic, self._on_initial_pose, topics.latched_qos())
         offer_graph_reset(self, self._reset)
-        settle_parameters(self, SlamConfig.keys(), {'publish_tf': self._set_publish_tf,
+        settle_parameters(self, cfg, {'publish_tf': self._set_publish_tf,
                                                    'odom_max_gap_s': self._set_odom_max_gap})
         NodeDiagnostics(self, 'tracking', self._health)
         self.t_track = 0.0
@@ -204,7 +204,7 @@ class TrackerNode(Node):
         """A fresh session (submap ids from 0, the map anchored at the next frame's start pose) and no model,
         queued frame or correction of the old graph."""
         n = len(self.session.frames)
-        self.session = TrackingSession(*self._session_args, self.session.start_pose)
+        self.session = TrackingSession(self.cfg, self.session.start_pose)
         self.queue.clear()
         self.models.clear()
         self.pending_cloud.clear()

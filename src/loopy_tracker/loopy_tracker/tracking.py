@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from loopy_mapper.config import SlamConfig
+from loopy_msgs_py.slam_config import SlamConfig
 from loopy_mapper.decoders import Decoders
 from loopy_mapper.frame import PreparedFrame, sample_pixels
 from loopy_mapper.neural_point_cloud import NeuralPointCloud
