@@ -9,6 +9,7 @@ from loopy_msgs_py.conversions import ConversionError
 from loopy_msgs_py.conversions import camera_info as ci
 from loopy_msgs_py.conversions import pointcloud as pc
 from loopy_msgs_py.conversions import pose as ps
+from loopy_msgs_py.conversions import tracked_frame as tf
 
 
 def random_pose(seed):
@@ -164,12 +165,18 @@ def test_corrections_follow_the_newest_predecessor_and_round_trip():
         ps.pose_array_to_corrections(bad)
 
 
-def test_tracked_frame_gives_submap_id_and_pose():
-    T = np.eye(4)
-    T[:3, 3] = [0.5, 0.0, -1.0]
-    sid, back = ps.tracked_frame_to_submap_pose(ps.matrix_to_pose_stamped(T, ps.ns_to_stamp(7), 'submap_12'))
-    assert sid == 12
-    np.testing.assert_allclose(back, T, atol=1e-12)
+def test_tracked_frame_record_carries_pose_submap_and_schedule():
+    rec = tf.TrackedFrameRecord(1_700_000_000_123_456_789, 12, random_pose(3), 41, False, True, True)
+    msg = tf.record_to_msg(rec)
+    assert msg.header.frame_id == 'submap_12' and msg.width == 1
+    back = tf.msg_to_record(msg)
+    assert (back.stamp_ns, back.submap_id, back.index, back.new_submap, back.mapping, back.keyframe) == \
+        (rec.stamp_ns, 12, 41, False, True, True)
+    np.testing.assert_allclose(back.T_local, rec.T_local, atol=1e-12)
     for frame in ('map', 'submap_x', 'submap_'):
+        msg.header.frame_id = frame
         with pytest.raises(ValueError, match='submap_<id>'):
-            ps.tracked_frame_to_submap_pose(ps.matrix_to_pose_stamped(T, ps.ns_to_stamp(7), frame))
+            tf.msg_to_record(msg)
+    two = pc.structured_to_cloud(np.concatenate([pc.cloud_to_structured(tf.record_to_msg(rec))] * 2), 'submap_1')
+    with pytest.raises(ConversionError, match='expected one record'):
+        tf.msg_to_record(two)

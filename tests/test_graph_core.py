@@ -45,7 +45,7 @@ def test_new_submap_rule_uses_translation_and_rotation_thresholds():
 
 def test_mapping_schedule_every_n_frames_and_at_every_keyframe():
     s = MappingSchedule(5)
-    mapped = [k for k, new in enumerate([True] + [False] * 6 + [True] + [False] * 7) if s.step(new)]
+    mapped = [k for k, new in enumerate([True] + [False] * 6 + [True] + [False] * 7) if s.step(k, new).mapping]
     assert mapped == [0, 5, 7, 12]
 
 
@@ -53,7 +53,7 @@ def test_every_submap_gets_local_keyframes_whatever_index_it_starts_at():
     """Map every 2nd frame, keyframe every 4th: submaps starting at odd frames still get keyframes."""
     s = MappingSchedule(2, 4)
     starts = {0, 7, 13}
-    keyframes = [k for k in range(20) if s.step(k in starts) and s.keyframe]
+    keyframes = [k for k in range(20) if s.step(k, k in starts).keyframe]
     assert keyframes == [0, 4, 7, 11, 13, 17]
 
 
@@ -200,7 +200,8 @@ def test_model_alignment_stays_within_its_block_budget_and_keeps_aligning():
 
 
 def test_tracking_and_mapping_sessions_agree_on_submaps_and_mapped_frames(bag_frames):
-    """The tracker's decisions drive the mapper: same submap starts, same mapped frames, and a model."""
+    """The tracker's decisions drive the mapper: same submap starts, same mapped frames, and a model. The
+    schedule travels with each frame, so a frame the mapper never gets (frame 2) shifts nothing."""
     frames, _ = bag_frames
     cfg = load_preset('cpu', {'tracking_mode': 'neural', 'tracking_iters': 3, 'mapping_iters': 3,
                                 'mapping_first_iters': 5})
@@ -209,8 +210,11 @@ def test_tracking_and_mapping_sessions_agree_on_submaps_and_mapped_frames(bag_fr
     for k, f in enumerate(frames):
         tf = tracking.track(f.rgb, f.depth, f.intrinsics, int(f.stamp * 1e9))
         assert tf.tracked == (k > 0)
-        info = mapping.add_frame(tf.stamp_ns, f.rgb, f.depth, f.intrinsics, tf.T_local, tf.new_submap)
+        if k == 2:
+            continue
+        info = mapping.add_frame(tf.stamp_ns, f.rgb, f.depth, f.intrinsics, tf.T_local, tf.schedule, tf.submap_id)
         assert (info is not None) == tf.mapping
+        assert info is None or info['keyframe'] == tf.schedule.keyframe
         if info is not None:
             sub = mapping.submaps.active
             tracking.model = tracking.make_model(sub.cloud.state(), mapping.decoders.arrays(), sub.id, tf.stamp_ns)

@@ -13,7 +13,9 @@ from loopy_msgs_py.bags.bag_io import read_bag_frames
 from loopy_msgs_py.conversions.camera_info import intrinsics_to_camera_info
 from loopy_msgs_py.conversions.image import depth_to_image, numpy_to_image
 from loopy_msgs_py.conversions.model import cloud_state_to_msg, tensors_to_multiarray
-from loopy_msgs_py.conversions.pose import corrections_to_pose_array, matrix_to_pose_stamped, ns_to_stamp
+from loopy_msgs_py.conversions.pointcloud import cloud_to_structured, structured_to_cloud
+from loopy_msgs_py.conversions.pose import corrections_to_pose_array, ns_to_stamp
+from loopy_msgs_py.conversions.tracked_frame import TrackedFrameRecord, record_to_msg
 from loopy_msgs_py.presets import preset_file
 from test_dds_processes import rclpy_node, start, stop  # noqa: F401  (rclpy_node is a fixture)
 
@@ -21,7 +23,7 @@ from test_dds_processes import rclpy_node, start, stop  # noqa: F401  (rclpy_nod
 def test_malformed_graph_messages_are_rejected_and_nodes_keep_running(tmp_path, ros_env, small_bag,
                                                                        rclpy_node):  # noqa: F811
     from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import PoseArray, PoseStamped
+    from geometry_msgs.msg import PoseArray
     from sensor_msgs.msg import CameraInfo, Image, PointCloud2
     from std_msgs.msg import Float32MultiArray
     node = rclpy_node
@@ -39,7 +41,7 @@ def test_malformed_graph_messages_are_rejected_and_nodes_keep_running(tmp_path, 
            'info': node.create_publisher(CameraInfo, topics.COLOR_INFO, q),
            'model': node.create_publisher(PointCloud2, topics.ACTIVE_SUBMAP_MODEL, latched),
            'decoders': node.create_publisher(Float32MultiArray, topics.ACTIVE_SUBMAP_DECODERS, latched),
-           'tracked': node.create_publisher(PoseStamped, topics.TRACKED_FRAMES, stream),
+           'tracked': node.create_publisher(PointCloud2, topics.TRACKED_FRAMES, stream),
            'corrections': node.create_publisher(PoseArray, topics.CORRECTIONS, latched)}
     want = {'color': 3, 'depth': 3, 'info': 3, 'model': 1, 'decoders': 1, 'tracked': 2, 'corrections': 2}
     deadline = time.monotonic() + 90
@@ -69,11 +71,18 @@ def test_malformed_graph_messages_are_rejected_and_nodes_keep_running(tmp_path, 
     bad_label = tensors_to_multiarray({'w': np.zeros((2, 2), np.float32)}, 1_200_000_000)
     bad_label.layout.dim[1].label = 'w:2x'
     pub['decoders'].publish(bad_label)
-    # tracked frames: not a submap frame, a non-unit quaternion; corrections with a NaN position
-    pub['tracked'].publish(matrix_to_pose_stamped(np.eye(4), ns_to_stamp(2_000_000_000), 'submap_banana'))
-    bad_q = matrix_to_pose_stamped(np.eye(4), ns_to_stamp(2_033_000_000), topics.submap_frame(0))
-    bad_q.pose.orientation.w = 3.0
-    pub['tracked'].publish(bad_q)
+    # tracked frames: not a submap frame, a non-unit quaternion, a cloud that is no record; corrections with
+    # a NaN position
+    def tracked(stamp_ns, submap_id, qw=1.0):
+        msg = record_to_msg(TrackedFrameRecord(stamp_ns, submap_id, np.eye(4), 1, False, True, False))
+        arr = cloud_to_structured(msg)
+        arr['qw'] = qw
+        return structured_to_cloud(arr, msg.header.frame_id, msg.header.stamp)
+    banana = tracked(2_000_000_000, 0)
+    banana.header.frame_id = 'submap_banana'
+    pub['tracked'].publish(banana)
+    pub['tracked'].publish(tracked(2_033_000_000, 0, qw=3.0))
+    pub['tracked'].publish(cloud_state_to_msg(state, topics.submap_frame(0), ns_to_stamp(2_050_000_000)))
     nan_corr = corrections_to_pose_array({0: np.eye(4)}, 'map', ns_to_stamp(3_000_000_000))
     nan_corr.poses[0].position.x = float('nan')
     pub['corrections'].publish(nan_corr)
@@ -81,8 +90,10 @@ def test_malformed_graph_messages_are_rejected_and_nodes_keep_running(tmp_path, 
                                  "decoder tensor label 'w:2x' is not name:shape", 'corrections rejected: pose has a '
                                  'non-finite position'],
                 'mapper_node': ["tracked frame rejected ('submap_banana')", 'non-unit or non-finite quaternion',
-                                'corrections rejected: pose has a non-finite position'],
-                'loop_closer_node': ["tracked frame rejected ('submap_banana')", 'non-unit or non-finite quaternion']}
+                                'expected one record with fields', 'corrections rejected: pose has a non-finite '
+                                'position'],
+                'loop_closer_node': ["tracked frame rejected ('submap_banana')", 'non-unit or non-finite quaternion',
+                                     'expected one record with fields']}
     deadline = time.monotonic() + 60
 
     def missing():
@@ -92,7 +103,7 @@ def test_malformed_graph_messages_are_rejected_and_nodes_keep_running(tmp_path, 
         time.sleep(0.2)
     assert not any(missing().values()), missing()
     # then input that is well formed but does not fit: a submap that does not exist, corrections for 50
-    pub['tracked'].publish(matrix_to_pose_stamped(np.eye(4), ns_to_stamp(3_066_000_000), topics.submap_frame(999)))
+    pub['tracked'].publish(tracked(3_066_000_000, 999))
     camera(1, 3_066_000_000)                                   # the image that pairs with it
     pub['corrections'].publish(corrections_to_pose_array({i: np.eye(4) for i in range(50)}, 'map',
                                                          ns_to_stamp(3_100_000_000)))

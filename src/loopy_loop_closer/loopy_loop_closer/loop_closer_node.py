@@ -1,7 +1,7 @@
 """loop_closer_node: place recognition, asynchronous submap registration and robust PGO (paper Sec. 3.2).
 
 Subscribes: colour, depth, camera_info (synchronised) and /loopy/tracked_frames (each frame's pose in its
-submap's frame, frame_id submap_<id>). Publishes /loopy/corrections (geometry_msgs/PoseArray, latched:
+submap's frame, frame_id submap_<id>; conversions.tracked_frame). Publishes /loopy/corrections (geometry_msgs/PoseArray, latched:
 poses[i] is T_map<-submap_i for every submap so far), /loopy/loop_closures/markers (MarkerArray: accepted
 loop edges green, rejected red, between the corrected keyframe positions) and /loopy/loop_closer/status
 (diagnostic_msgs/DiagnosticArray: loops_detected, loops_accepted, pgo_runs, ...). Service ~/optimize
@@ -20,16 +20,17 @@ from pathlib import Path
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point, PoseArray, PoseStamped
+from geometry_msgs.msg import Point, PoseArray
 from rclpy.duration import Duration
 from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import ColorRGBA
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from loopy_msgs_py import topics
-from loopy_msgs_py.conversions.pose import (corrections_to_pose_array, stamp_to_ns,
-                                           tracked_frame_to_submap_pose)
+from loopy_msgs_py.conversions.pose import corrections_to_pose_array
+from loopy_msgs_py.conversions.tracked_frame import msg_to_record
 from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.graph_reset import offer_graph_reset
 from loopy_msgs_py.node_diagnostics import OK, NodeDiagnostics
@@ -60,7 +61,7 @@ class LoopCloserNode(Node):
         self.corr_pub = self.create_publisher(PoseArray, topics.relative(topics.CORRECTIONS), latched)
         self.marker_pub = self.create_publisher(MarkerArray, topics.relative(topics.LOOP_MARKERS), latched)
         self.status_pub = self.create_publisher(DiagnosticArray, topics.relative(topics.LOOP_STATUS), latched)
-        self.create_subscription(PoseStamped, topics.relative(topics.TRACKED_FRAMES), self._on_pose,
+        self.create_subscription(PointCloud2, topics.relative(topics.TRACKED_FRAMES), self._on_pose,
                                  topics.stream_qos())
         self.input = RGBDInput(self, self._on_frame)
         settle_parameters(self, config)
@@ -80,9 +81,10 @@ class LoopCloserNode(Node):
         self.images[stamp_ns] = (rgb, depth, intr)
         self._drain()
 
-    def _on_pose(self, msg: PoseStamped) -> None:
+    def _on_pose(self, msg: PointCloud2) -> None:
         try:
-            self.poses[stamp_to_ns(msg.header.stamp)] = tracked_frame_to_submap_pose(msg)
+            rec = msg_to_record(msg)
+            self.poses[rec.stamp_ns] = (rec.submap_id, rec.T_local)
         except ValueError as exc:
             self.get_logger().error(f'tracked frame rejected ({msg.header.frame_id!r}): {exc}')
             return

@@ -1,7 +1,8 @@
 """mapper_node: grows and optimises the neural point cloud submaps from tracked frames.
 
 Subscribes: colour, depth, camera_info (synchronised) and /loopy/tracked_frames (each frame's pose in its
-submap's frame, frame_id submap_<id>; joined with the images by stamp; a new id starts a submap). After each mapping step it publishes the active
+submap's frame and the tracker's schedule for it: new submap, mapped, local keyframe; joined with the images
+by stamp; conversions.tracked_frame). After each mapping step it publishes the active
 submap model for the tracker (/loopy/active_submap/model as PointCloud2 with multi-count feature fields,
 /loopy/active_submap/decoders as Float32MultiArray; latched), the active submap's coloured cloud
 (/loopy/submaps/cloud, frame submap_<id>) and the assembled map (/loopy/map, frame map, latched); finalize
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from geometry_msgs.msg import PoseArray, PoseStamped
+from geometry_msgs.msg import PoseArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.task import Future
@@ -33,8 +34,8 @@ from loopy_msgs_py import topics
 from loopy_msgs_py.conversions.mesh import mesh_to_marker
 from loopy_msgs_py.conversions.model import cloud_state_to_msg, tensors_to_multiarray
 from loopy_msgs_py.conversions.pointcloud import xyz_rgb_to_cloud
-from loopy_msgs_py.conversions.pose import (ns_to_stamp, pose_array_to_corrections, stamp_to_ns,
-                                           tracked_frame_to_submap_pose)
+from loopy_msgs_py.conversions.pose import ns_to_stamp, pose_array_to_corrections
+from loopy_msgs_py.conversions.tracked_frame import msg_to_record
 from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.graph_reset import offer_graph_reset
 from loopy_msgs_py.node_diagnostics import OK, WARN, NodeDiagnostics
@@ -43,6 +44,7 @@ from loopy_msgs_py.rgbd_input import RGBDInput
 
 from loopy_msgs_py.slam_config import load_preset
 from .mapping_session import MappingSession
+from .submap import FrameSchedule
 
 
 class MapperNode(Node):
@@ -64,7 +66,7 @@ class MapperNode(Node):
         self.session = MappingSession(cfg)
         self.mesh = None
         self.images: dict[int, tuple] = {}        # stamp -> (rgb, depth, intrinsics), waiting for a pose
-        self.poses: dict[int, tuple[int, np.ndarray]] = {}     # stamp -> (submap id, T in the submap's frame)
+        self.poses: dict[int, object] = {}        # stamp -> TrackedFrameRecord (pose, submap, schedule)
         self.t_map = 0.0
         self.pending_corrections: dict | None = None
         self.finalizing: threading.Thread | None = None
@@ -74,7 +76,7 @@ class MapperNode(Node):
         self.submap_pub = self.create_publisher(PointCloud2, topics.relative(topics.SUBMAP_CLOUDS), latched)
         self.map_pub = self.create_publisher(PointCloud2, topics.relative(topics.MAP_CLOUD), latched)
         self.mesh_pub = self.create_publisher(Marker, topics.relative(topics.MESH), latched)
-        self.create_subscription(PoseStamped, topics.relative(topics.TRACKED_FRAMES), self._on_pose,
+        self.create_subscription(PointCloud2, topics.relative(topics.TRACKED_FRAMES), self._on_pose,
                                  topics.stream_qos())
         self.create_subscription(PoseArray, topics.relative(topics.CORRECTIONS), self._on_corrections, latched)
         self.input = RGBDInput(self, self._on_frame, hold=self.max_pending)
@@ -105,9 +107,10 @@ class MapperNode(Node):
             del self.images[old]
             self.get_logger().error(f'frame {old} never got a pose: dropped (more than {self.max_pending} waiting)')
 
-    def _on_pose(self, msg: PoseStamped) -> None:
+    def _on_pose(self, msg: PointCloud2) -> None:
         try:
-            self.poses[stamp_to_ns(msg.header.stamp)] = tracked_frame_to_submap_pose(msg)
+            rec = msg_to_record(msg)
+            self.poses[rec.stamp_ns] = rec
         except ValueError as exc:
             self.get_logger().error(f'tracked frame rejected ({msg.header.frame_id!r}): {exc}')
 
@@ -143,17 +146,17 @@ class MapperNode(Node):
 
     def _process(self, stamp: int) -> None:
         rgb, depth, intr = self.images.pop(stamp)
-        submap_id, T_local = self.poses.pop(stamp)
-        active = self.session.submaps.active
-        new_submap = active is None or submap_id > active.id
+        rec = self.poses.pop(stamp)
         t0 = time.monotonic()
-        info = self.session.add_frame(stamp, rgb, depth, intr, T_local, new_submap)
+        info = self.session.add_frame(stamp, rgb, depth, intr, rec.T_local,
+                                      FrameSchedule(rec.index, rec.new_submap, rec.mapping, rec.keyframe),
+                                      rec.submap_id)
         if info is None:
             return
         self._publish_model(stamp)
         self.t_map += time.monotonic() - t0
         if self.session.mapped % 10 == 1:
-            self.get_logger().info(f'frame {self.session.frames - 1}: submap {info["submap"]}, {info["points"]} '
+            self.get_logger().info(f'frame {rec.index}: submap {info["submap"]}, {info["points"]} '
                                    f'points (+{info["points_added"]}), window {info["window"]}, '
                                    f'loss {info["loss"]:.4f}, '
                                    f'{self.t_map / self.session.mapped:.2f} s/mapping')

@@ -162,7 +162,8 @@ class Mapper:
         loss = self.optimize(window, iters if iters is not None else cfg.mapping.iters)
         if is_keyframe:
             self.keyframes.append(current)
-        return {'points_added': added, 'points': len(self.cloud), 'window': len(window), 'loss': loss}
+        return {'points_added': added, 'points': len(self.cloud), 'window': len(window), 'loss': loss,
+                'keyframe': is_keyframe}
 
     def optimize(self, window: list[Keyframe], iters: int, fixed_decoders: bool = False,
                  rays_per_frame: int | None = None) -> float:

@@ -25,7 +25,7 @@ from .finalize import StoredFrame, color_vertices, fuse_submaps, image_quality, 
 from .mapping import preload_optimizer_runtime
 from .neural_point_cloud import NeuralPointCloud
 from .rendering import point_colors
-from .submap import MappingSchedule, Submap, SubmapSet
+from .submap import FrameSchedule, Submap, SubmapSet
 
 
 class MappingSession:
@@ -36,7 +36,6 @@ class MappingSession:
         self.decoders = make_decoders(cfg.points.feature_dim, cfg.seed, cfg.device,
                                       color_hidden=cfg.points.color_hidden)
         self.submaps = SubmapSet(cfg, self.decoders)
-        self.schedule = MappingSchedule(cfg.mapping.every, cfg.mapping.keyframe_every)
         self.frames = 0
         self.mapped = 0
         self._colors: dict[int, np.ndarray] = {}      # colours of completed submaps (they no longer change)
@@ -46,13 +45,14 @@ class MappingSession:
         self.final: NeuralPointCloud | None = None     # the fused, refined global cloud after finalize()
 
     def add_frame(self, stamp_ns: int, rgb: np.ndarray, depth: np.ndarray, intr: Intrinsics, T_local: np.ndarray,
-                  new_submap: bool) -> dict | None:
-        """Map the frame if the schedule says so; returns the mapping info, or None when not mapped."""
-        index = self.frames
+                  schedule: FrameSchedule, submap_id: int | None = None) -> dict | None:
+        """Map the frame if the tracker's schedule says so; returns the mapping info, or None when not mapped.
+        A frame of a submap beyond the active one starts it even when the frame that did was lost."""
+        index = schedule.index
         self.frames += 1
-        if self.submaps.active is None:
-            new_submap = True                      # the first frame always starts submap 0
-        mapping = self.schedule.step(new_submap)
+        active = self.submaps.active
+        new_submap = schedule.new_submap or active is None or (submap_id is not None and submap_id > active.id)
+        mapping = schedule.mapping or new_submap
         held_back = self.is_held_back(index, mapping)
         if new_submap or index % self.cfg.mapping.mesh_every == 0 or held_back:
             sid = self.submaps.active.id + 1 if new_submap and self.submaps.active else \
@@ -60,7 +60,6 @@ class MappingSession:
             self.stored.append(StoredFrame(index, rgb, depth, intr, sid, T_local.copy(), held_back))
             if new_submap:
                 self.keyframe_indices.add(index)
-        active = self.submaps.active
         if active is not None and not new_submap:
             active.frames.append((stamp_ns, T_local.copy()))
         if not mapping:
@@ -74,7 +73,7 @@ class MappingSession:
         iters = self.cfg.mapping.first_iters if self.mapped == 0 else self.cfg.mapping.iters
         with torch.enable_grad():
             info = active.mapper.map(pf, T_local, index, iters=iters,
-                                     is_keyframe=self.schedule.keyframe)
+                                     is_keyframe=schedule.keyframe or new_submap)
         self.mapped += 1
         active.windows.append(info['window'])
         info.update(submap=active.id, inherited=len(active.inherited), iters=iters)

@@ -95,7 +95,7 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
             tracker.model = models[need]
         tf = tracker.track(f.rgb, f.depth, f.intrinsics, stamp)
         ts = time.monotonic()
-        info = mapper.add_frame(stamp, f.rgb, f.depth, f.intrinsics, tf.T_local, tf.new_submap)
+        info = mapper.add_frame(stamp, f.rgb, f.depth, f.intrinsics, tf.T_local, tf.schedule, tf.submap_id)
         if info is not None:
             sub = mapper.submaps.active
             models[stamp] = tracker.make_model(sub.cloud.state(), mapper.decoders.arrays(), sub.id, stamp)

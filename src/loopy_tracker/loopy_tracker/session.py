@@ -17,7 +17,7 @@ from loopy_mapper.decoders import Decoders
 from loopy_mapper.frame import prepare_frame
 from loopy_mapper.mapping import preload_optimizer_runtime
 from loopy_mapper.neural_point_cloud import NeuralPointCloud
-from loopy_mapper.submap import MappingSchedule, needs_new_submap
+from loopy_mapper.submap import FrameSchedule, MappingSchedule, needs_new_submap
 from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.corrections import correction_of
 from loopy_msgs_py.frames import OPTICAL_IN_BASE, camera_start_pose
@@ -37,8 +37,7 @@ class TrackedFrame:
     T_wc: np.ndarray            # in map
     T_local: np.ndarray         # in the active submap's frame
     submap_id: int
-    new_submap: bool            # this frame is a global keyframe that starts submap ``submap_id``
-    mapping: bool               # the mapper maps this frame
+    schedule: FrameSchedule     # new submap (a global keyframe that starts ``submap_id``), mapped, local keyframe
     tracked: bool               # True: the solver ran against a model (see fallback for its outcome)
     loss: float
     valid_rays: int
@@ -46,6 +45,14 @@ class TrackedFrame:
     fallback: str = ''          # why the pose is the motion prior's guess ('' = the solver's pose)
     track_s: float = 0.0        # seconds the guess and the solver took
     covariance: np.ndarray | None = None  # 6x6 over (rotation, translation) increments in the local frame
+
+    @property
+    def new_submap(self) -> bool:
+        return self.schedule.new_submap
+
+    @property
+    def mapping(self) -> bool:
+        return self.schedule.mapping
 
 
 @dataclass
@@ -123,9 +130,9 @@ class TrackingSession:
         if new_submap:
             self.submap_id += 1
             self.keyframe_local = T.copy()
-        mapping = self.schedule.step(new_submap)
-        f = TrackedFrame(k, stamp_ns, self.correction(self.submap_id) @ T, T, self.submap_id, new_submap, mapping,
-                         tracked, loss, valid, iters, fallback, time.perf_counter() - t0, cov)
+        f = TrackedFrame(k, stamp_ns, self.correction(self.submap_id) @ T, T, self.submap_id,
+                         self.schedule.step(k, new_submap), tracked, loss, valid, iters, fallback,
+                         time.perf_counter() - t0, cov)
         self.frames.append(f)
         return f
 

@@ -5,7 +5,9 @@ Subscribes: colour, depth, camera_info (synchronised; see loopy_msgs_py.rgbd_inp
 image stamp), /loopy/odometry (REP-105: the base in odom, continuous through loop closures), /loopy/path,
 /loopy/keyframes (PoseStamped per global keyframe, frame_id submap_<id>), the TF tree of loopy_msgs_py.frames
 on /tf and /tf_static and, for the mapper and loop closer, /loopy/tracked_frames (every frame's pose in its
-submap's frame, frame_id submap_<id>: one message says both where the frame is and which submap it belongs to).
+submap's frame, frame_id submap_<id>, with the mapping schedule's decision for it, which the mapper follows:
+one record says where the frame is, which submap it belongs to and whether it is mapped; see
+loopy_msgs_py.conversions.tracked_frame).
 
 Live mode never waits for the mapper: it keeps the newest frame only (counting the ones it drops) and tracks
 against the last model. In lockstep (bag regression) it tracks every frame in order, waits for the model of
@@ -33,6 +35,7 @@ from loopy_msgs_py.conversions.model import msg_to_cloud_state, multiarray_to_te
 from loopy_msgs_py.conversions.pose import (matrices_to_path, matrix_to_odometry, matrix_to_pose_stamped,
                                            matrix_to_transform, ns_to_stamp, odometry_to_matrix,
                                            pose_array_to_corrections, pose_to_matrix, stamp_to_ns)
+from loopy_msgs_py.conversions.tracked_frame import TrackedFrameRecord, record_to_msg
 from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
 from loopy_msgs_py.frames import (DEFAULT_BASE_TO_CAMERA, base_pose, camera_start_pose, extrinsic, twist,
                                   world_covariance_to_base)
@@ -79,7 +82,7 @@ class TrackerNode(Node):
         self.odom_pub = self.create_publisher(Odometry, topics.relative(topics.ODOMETRY), 10)
         self.path_pub = self.create_publisher(PathMsg, topics.relative(topics.PATH), latched)
         self.kf_pub = self.create_publisher(PoseStamped, topics.relative(topics.KEYFRAMES), topics.stream_qos())
-        self.local_pub = self.create_publisher(PoseStamped, topics.relative(topics.TRACKED_FRAMES), topics.stream_qos())
+        self.local_pub = self.create_publisher(PointCloud2, topics.relative(topics.TRACKED_FRAMES), topics.stream_qos())
         self.ack_pub = self.create_publisher(Header, d('ack_topic', topics.relative(topics.PLAYER_ACK)),
                                              topics.stream_qos())
         self.create_subscription(PointCloud2, topics.relative(topics.ACTIVE_SUBMAP_MODEL), self._on_model_cloud,
@@ -339,7 +342,9 @@ class TrackerNode(Node):
             kf = matrix_to_pose_stamped(f.T_local, stamp, topics.submap_frame(f.submap_id))
             self.kf_pub.publish(kf)
             self.get_logger().info(f'frame {f.index}: global keyframe, submap {f.submap_id}')
-        self.local_pub.publish(matrix_to_pose_stamped(f.T_local, stamp, topics.submap_frame(f.submap_id)))
+        s = f.schedule
+        self.local_pub.publish(record_to_msg(TrackedFrameRecord(stamp_ns, f.submap_id, f.T_local, s.index, s.new_submap,
+                                                                s.mapping, s.keyframe)))
         self.pose_pub.publish(matrix_to_pose_stamped(f.T_wc, stamp, self.map_frame))
         self.odom_pub.publish(self._odometry(f, stamp))
         if self.tf_pubs is not None:

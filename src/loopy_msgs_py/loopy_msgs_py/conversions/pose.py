@@ -13,8 +13,6 @@ from geometry_msgs.msg import Pose, PoseArray, PoseStamped, TransformStamped
 from nav_msgs.msg import Odometry, Path
 from scipy.spatial.transform import Rotation
 
-from ..topics import submap_id
-
 from . import ConversionError
 
 OPTICAL_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -64,12 +62,6 @@ def matrix_to_pose_stamped(T: np.ndarray, stamp: Time | None = None, frame_id: s
     msg.header.frame_id = frame_id
     msg.pose = matrix_to_pose(T)
     return msg
-
-
-def tracked_frame_to_submap_pose(msg: PoseStamped) -> tuple[int, np.ndarray]:
-    """A /loopy/tracked_frames message: its submap id (frame ``submap_<id>``) and T_submap<-camera;
-    ValueError for any other frame or a non-rigid pose."""
-    return submap_id(msg.header.frame_id), pose_stamped_to_matrix(msg)
 
 
 def odometry_to_matrix(msg: Odometry) -> np.ndarray:
