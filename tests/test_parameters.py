@@ -56,3 +56,10 @@ def test_one_configuration_tree_describes_every_key():
     assert cfg.loop.top_k == 2 and cfg.submaps.translation_m == 0.3 and cfg.tracking.lockstep_model_lag == 4
     with pytest.raises(ValueError, match='outside'):
         SlamConfig().apply({'submap_rotation_deg': 270})
+
+
+def test_the_configuration_reference_is_generated_from_the_tree():
+    from conftest import REPO
+    from loopy_msgs_py.slam_config import markdown_table
+    assert (REPO / 'docs' / 'configuration.md').read_text() == markdown_table(), \
+        'docs/configuration.md is stale: python -m loopy_msgs_py.slam_config > docs/configuration.md'
