@@ -15,12 +15,12 @@ import numpy as np
 import open3d as o3d
 import torch
 
-from loopy_msgs_py.slam_config import load_preset
 from loopy_mapper.decoders import make_decoders
 from loopy_mapper.frame import prepare_frame
 from loopy_mapper.mapping import Mapper
 from loopy_msgs_py.bags.bag_io import read_bag_frames, read_ground_truth
 from loopy_msgs_py.evaluation.trajectory_metrics import evaluate_trajectory
+from loopy_msgs_py.slam_config import load_preset
 from loopy_tracker.offline import run_offline
 from loopy_tracker.tracking import FrameTracker
 

@@ -14,10 +14,10 @@ import time
 
 import torch
 
-from loopy_msgs_py.slam_config import load_preset
 from loopy_mapper.mapping_session import MappingSession
-from loopy_mapper.submap import needs_new_submap
+from loopy_mapper.submap import MappingSchedule, needs_new_submap
 from loopy_msgs_py.bags.bag_io import read_bag_frames, read_ground_truth
+from loopy_msgs_py.slam_config import load_preset
 
 
 def main() -> None:
@@ -33,11 +33,12 @@ def main() -> None:
     _, gt = read_ground_truth(a.bag)
     session = MappingSession(load_preset(a.preset, dict(kv.split('=', 1) for kv in a.set)))
     keyframe = None
+    schedule = MappingSchedule(session.cfg.mapping.every, session.cfg.mapping.keyframe_every)
     t0 = time.monotonic()
     for k, f in enumerate(list(frames)[:a.frames]):
         new = keyframe is None or needs_new_submap(gt[k], keyframe, 0.3, 20.0)
         keyframe = gt[k] if new else keyframe
-        session.add_frame(int(f.stamp * 1e9), f.rgb, f.depth, f.intrinsics, gt[k], new)
+        session.add_frame(int(f.stamp * 1e9), f.rgb, f.depth, f.intrinsics, gt[k], schedule.step(k, new))
     mapping_s = time.monotonic() - t0
     t0 = time.monotonic()
     mesh, stats, _, _ = session.finalize()

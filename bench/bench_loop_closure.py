@@ -15,10 +15,10 @@ import numpy as np
 from loopy_loop_closer.place_recognition import PlaceRecognizer
 from loopy_loop_closer.pose_graph import SubmapPoseGraph
 from loopy_loop_closer.registration import register
-from loopy_msgs_py.slam_config import RegistrationConfig
 from loopy_loop_closer.submap_surface import SubmapSurface
 from loopy_loop_closer.vocabulary import Vocabulary
 from loopy_msgs_py.bags.bag_io import read_bag_frames, read_ground_truth
+from loopy_msgs_py.slam_config import RegistrationConfig
 
 
 def main() -> None:

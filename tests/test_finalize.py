@@ -4,13 +4,13 @@ import pytest
 import torch
 from safetensors.numpy import load_file
 
-from loopy_msgs_py.slam_config import load_preset
 from loopy_mapper.decoders import Decoders
 from loopy_mapper.finalize import StoredFrame, fuse_submaps, mesh_from_depth, refine, render_views
 from loopy_mapper.mapping_session import MappingSession
 from loopy_mapper.neural_point_cloud import NeuralPointCloud
-from loopy_mapper.submap import SubmapSet
+from loopy_mapper.submap import MappingSchedule, SubmapSet
 from loopy_mapper.decoders import make_decoders
+from loopy_msgs_py.slam_config import load_preset
 from loopy_msgs_py.synthetic.generate import SequenceSpec
 from loopy_msgs_py.synthetic.renderer import RoomRenderer
 from loopy_msgs_py.synthetic.room import build_room
@@ -50,9 +50,10 @@ def mapped_session():
     cfg = load_preset('cpu', {'mapping_first_iters': 60, 'mapping_iters': 10, 'map_every': 2, 'mesh_every': 2,
                               'quality_every': 2, 'refine_iters': 80, 'mesh_voxel_m': 0.02})
     s = MappingSession(cfg)
+    schedule = MappingSchedule(cfg.mapping.every, cfg.mapping.keyframe_every)
     for k in range(6):
         rgb, depth, _ = rend.render(P[2 * k])
-        s.add_frame(k, rgb, depth, intr, P[2 * k], new_submap=k in (0, 3))
+        s.add_frame(k, rgb, depth, intr, P[2 * k], schedule.step(k, k in (0, 3)))
     return s
 
 

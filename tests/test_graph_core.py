@@ -5,7 +5,6 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from conftest import BUNDLED_BAG
-from loopy_msgs_py.slam_config import load_preset
 from loopy_msgs_py.frames import OPTICAL_IN_BASE
 from loopy_mapper.decoders import Decoders, make_decoders
 from loopy_mapper.frame import prepare_frame
@@ -16,6 +15,7 @@ from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.conversions import ConversionError
 from loopy_msgs_py.conversions.model import (cloud_state_to_msg, msg_to_cloud_state, multiarray_to_tensors,
                                              tensors_to_multiarray)
+from loopy_msgs_py.slam_config import load_preset
 from loopy_tracker.motion_prior import MotionPrior, constant_velocity
 from loopy_tracker.session import TrackingSession
 

@@ -6,9 +6,9 @@ from scipy.spatial.transform import Rotation
 from loopy_loop_closer.place_recognition import PlaceRecognizer, orb_descriptors
 from loopy_loop_closer.pose_graph import SubmapPoseGraph
 from loopy_loop_closer.registration import Constraint, prefilter, register
-from loopy_msgs_py.slam_config import RegistrationConfig
 from loopy_loop_closer.submap_surface import SubmapSurface
 from loopy_loop_closer.vocabulary import DEFAULT_VOCABULARY, Vocabulary
+from loopy_msgs_py.slam_config import RegistrationConfig
 from loopy_msgs_py.synthetic.generate import SequenceSpec
 from loopy_msgs_py.synthetic.renderer import RoomRenderer
 from loopy_msgs_py.synthetic.room import build_room

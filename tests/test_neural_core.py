@@ -4,12 +4,12 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from loopy_msgs_py.slam_config import load_preset
 from loopy_mapper.decoders import Decoders, make_decoders
 from loopy_mapper.frame import prepare_frame, r_add_from_gradient, sample_pixels
 from loopy_mapper.mapping import Mapper, world_rays
 from loopy_mapper.neural_point_cloud import NeuralPointCloud, weighted_rows
 from loopy_mapper.rendering import render_rays
+from loopy_msgs_py.slam_config import load_preset
 from loopy_msgs_py.synthetic.generate import SequenceSpec
 from loopy_msgs_py.synthetic.renderer import RoomRenderer
 from loopy_msgs_py.synthetic.room import build_room

@@ -13,9 +13,9 @@ import torch
 
 from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.evaluation.image_metrics import psnr, ssim
+from loopy_msgs_py.slam_config import SlamConfig
 from loopy_msgs_py.tsdf import TSDFVolume
 
-from loopy_msgs_py.slam_config import SlamConfig
 from .decoders import Decoders
 from .frame import prepare_frame
 from .mapping import Keyframe, Mapper

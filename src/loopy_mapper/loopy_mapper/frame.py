@@ -8,7 +8,6 @@ import numpy as np
 import torch
 
 from loopy_msgs_py.camera_model import Intrinsics
-
 from loopy_msgs_py.slam_config import PointCloudConfig
 
 

@@ -41,8 +41,8 @@ from loopy_msgs_py.graph_reset import offer_graph_reset
 from loopy_msgs_py.node_diagnostics import OK, WARN, NodeDiagnostics
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node, settle_parameters
 from loopy_msgs_py.rgbd_input import RGBDInput
-
 from loopy_msgs_py.slam_config import load_preset
+
 from .mapping_session import MappingSession
 from .submap import FrameSchedule
 

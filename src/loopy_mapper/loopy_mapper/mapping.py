@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from loopy_msgs_py.slam_config import SlamConfig
+
 from .decoders import Decoders
 from .frame import PreparedFrame, sample_pixels
 from .neural_point_cloud import NeuralPointCloud, inverse_square_weights, weighted_rows

@@ -17,8 +17,8 @@ from safetensors.numpy import save_file
 
 from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
-
 from loopy_msgs_py.slam_config import SlamConfig
+
 from .decoders import make_decoders
 from .frame import prepare_frame
 from .finalize import StoredFrame, color_vertices, fuse_submaps, image_quality, mesh_from_depth, refine, render_views

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from loopy_msgs_py.slam_config import SlamConfig
 from loopy_msgs_py.synthetic.generate import SequenceSpec
 from loopy_msgs_py.synthetic.renderer import RoomRenderer
 from loopy_msgs_py.synthetic.room import build_room
 from loopy_msgs_py.synthetic.trajectory import loop_trajectory
 
-from loopy_msgs_py.slam_config import SlamConfig
 from .decoders import PRETRAINED_GEOMETRY, Decoders
 from .frame import prepare_frame
 from .mapping import Keyframe, RayPool, add_points

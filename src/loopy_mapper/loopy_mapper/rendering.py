@@ -10,6 +10,7 @@ import torch
 from scipy.ndimage import distance_transform_edt
 
 from loopy_msgs_py.slam_config import RenderConfig
+
 from .decoders import Decoders
 from .neural_point_cloud import Neighbours, NeuralPointCloud
 

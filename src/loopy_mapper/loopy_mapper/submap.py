@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from loopy_msgs_py.rotation import rotation_angle_deg
-
 from loopy_msgs_py.slam_config import SlamConfig
+
 from .decoders import Decoders
 from .frame import PreparedFrame
 from .mapping import Mapper

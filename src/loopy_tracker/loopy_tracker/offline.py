@@ -26,12 +26,12 @@ import cv2
 import numpy as np
 import torch
 
-from loopy_msgs_py.slam_config import SlamConfig, load_preset
 from loopy_mapper.frame import prepare_frame
 from loopy_mapper.mapping_session import MappingSession
 from loopy_mapper.rendering import render_frame
 from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.evaluation.run_score import finalize_metrics, score_run
+from loopy_msgs_py.slam_config import SlamConfig, load_preset
 
 from .session import TrackingSession
 

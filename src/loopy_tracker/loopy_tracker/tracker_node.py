@@ -28,7 +28,6 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray, Header
 
-from loopy_msgs_py.slam_config import load_preset
 from loopy_msgs_py import topics
 from loopy_msgs_py.conversions import ConversionError
 from loopy_msgs_py.conversions.model import msg_to_cloud_state, multiarray_to_tensors
@@ -43,6 +42,7 @@ from loopy_msgs_py.graph_reset import offer_graph_reset
 from loopy_msgs_py.node_diagnostics import OK, WARN, NodeDiagnostics
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node, settle_parameters
 from loopy_msgs_py.rgbd_input import RGBDInput
+from loopy_msgs_py.slam_config import load_preset
 
 from .external_odometry import ExternalOdometry
 from .session import TrackingSession

@@ -20,11 +20,11 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from loopy_msgs_py.slam_config import SlamConfig
 from loopy_mapper.decoders import Decoders
 from loopy_mapper.frame import PreparedFrame, sample_pixels
 from loopy_mapper.neural_point_cloud import NeuralPointCloud
 from loopy_mapper.rendering import render_rays
+from loopy_msgs_py.slam_config import SlamConfig
 
 SOLVERS = ('adam', 'gauss_newton')
 
