@@ -229,3 +229,62 @@ def test_rendered_depth_of_a_mapped_wall_is_unbiased(tilt_deg):
     residual = (depth - truth)[valid]
     assert valid.mean() > 0.95
     assert abs(np.median(residual)) < 1e-3, np.median(residual)
+
+
+def test_surface_depth_is_the_first_half_occupancy_crossing():
+    from loopy_mapper.rendering import surface_depth
+    z = torch.tensor([[1.0, 1.1, 1.2, 1.3, 1.4]] * 3)
+    alpha = torch.tensor([[0.0, 0.2, 0.8, 1.0, 1.0],      # crosses between 1.1 and 1.2: at 1.15
+                          [0.9, 1.0, 1.0, 1.0, 1.0],      # already occupied at the band start: none
+                          [0.0, 0.1, 0.2, 0.3, 0.4]])     # never occupied: none
+    d = surface_depth(alpha, z)
+    assert torch.isclose(d[0], torch.tensor(1.15)) and torch.isnan(d[1:]).all()
+
+
+def test_surface_depth_follows_the_camera_and_its_loss_moves_it_onto_the_wall():
+    """Issue 10's tracking depth (tracking_depth 'surface', mapping_surface_weight): on a wall with Kinect-like
+    noise mapped from two views, the occupancy's 0.5 crossing rendered from a third view moves with the camera
+    more nearly one to one than the composite of the band's 5 samples (measured gain 0.86 against 0.73: a
+    depth bias of the composite shows up in the pose enlarged by 1 / gain), and mapping with its loss moves the
+    crossing onto the wall (median -4.8 mm without the loss, -1.7 mm with it here; -0.1 mm on the bundled
+    bag's unmapped views, docs/deviations.md 31)."""
+    from loopy_msgs_py.camera_model import Intrinsics
+    from loopy_msgs_py.synthetic.noise import kinect_depth_noise
+    from test_graph_core import pose
+    intr = Intrinsics(160, 120, 138.5, 138.5, 79.5, 59.5)
+
+    def wall_depth(T):
+        rays = intr.pixel_rays(np.float64).reshape(-1, 3) @ T[:3, :3].T
+        return ((2.0 - T[2, 3]) / rays[:, 2]).reshape(intr.height, intr.width).astype(np.float32)
+
+    def measure(surface_weight):
+        torch.manual_seed(0)
+        cfg = load_preset('cpu', {'mapping_surface_weight': surface_weight})
+        rng = np.random.default_rng(0)
+        rgb = (rng.uniform(0, 1, (30, 40, 3)) * 255).astype(np.uint8).repeat(4, 0).repeat(4, 1)
+        dec = make_decoders(cfg.points.feature_dim, 0, 'cpu', color_hidden=cfg.points.color_hidden)
+        mapper = Mapper(cfg, dec)
+        for k, T in enumerate([pose(), pose((-0.05, 0.02, 0))]):
+            depth = kinect_depth_noise(wall_depth(T), np.ones((intr.height, intr.width)), rng)
+            mapper.map(prepare_frame(rgb, depth, intr, cfg.points), T, k, iters=200 if k == 0 else 30,
+                       is_keyframe=True)
+        T = pose((0.04, -0.02, -0.1))
+        truth = torch.from_numpy(wall_depth(T).reshape(-1))
+        frame = prepare_frame(rgb, kinect_depth_noise(wall_depth(T), np.ones((intr.height, intr.width)), rng),
+                              intr, cfg.points)
+        idx = torch.arange(0, intr.width * intr.height, 3)
+
+        def render(dz):
+            t = torch.tensor(T[:3, 3] + T[:3, 2] * dz, dtype=torch.float32)
+            with torch.no_grad():
+                return render_rays(mapper.cloud, dec, t.expand(len(idx), 3),
+                                   frame.dirs_cam[idx] @ torch.tensor(T[:3, :3], dtype=torch.float32).T,
+                                   frame.depth[idx], 2 * frame.r_add[idx.numpy()], cfg.render, with_color=False)
+        near, at, far = render(-4e-3), render(0.0), render(4e-3)
+        ok = at.valid & torch.isfinite(near.surface) & torch.isfinite(at.surface) & torch.isfinite(far.surface)
+        return (float(ok.float().mean()), float(((near.surface - far.surface) / 8e-3)[ok].median()),
+                float(((near.depth - far.depth) / 8e-3)[ok].median()), float((at.surface - truth[idx])[ok].median()))
+    ok, gain_surface, gain_composite, bias = measure(1.0)
+    _, _, _, bias_without = measure(0.0)
+    assert ok > 0.9 and gain_surface > gain_composite + 0.05, (ok, gain_surface, gain_composite)
+    assert abs(bias) < 2.5e-3 and bias_without < -3.5e-3, (bias, bias_without)

@@ -201,6 +201,10 @@ class Mapper:
             res = decode_and_composite(dec, pool.x[rays], pool.z[rays], pool.features(f_geo, q), fc,
                                        pool.sample_valid[rays], cfg.render)
             loss = (res.depth - pool.depth_obs[rays]).abs().mean()
+            if mc.surface_weight > 0:
+                ok = torch.isfinite(res.surface)
+                if ok.any():
+                    loss = loss + mc.surface_weight * (res.surface[ok] - pool.depth_obs[rays][ok]).abs().mean()
             if not geometry_stage:
                 loss = loss + mc.lambda_m * (res.color - pool.rgb_obs[rays]).abs().sum(-1).mean()
             opt = geo_opt if geometry_stage else col_opt

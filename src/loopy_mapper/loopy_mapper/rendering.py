@@ -25,6 +25,7 @@ class RenderResult:
     valid: torch.Tensor       # (R,) bool: at least min_valid_samples samples had neighbours
     weights: torch.Tensor | None = None   # (R, S) volume-rendering weights
     samples: torch.Tensor | None = None   # (R, S, 3) sample positions, a leaf requiring grad (sample_grad)
+    surface: torch.Tensor | None = None   # (R,) depth of the occupancy's first 0.5 crossing (nan: none in the band)
 
 
 def sample_depths(depth_obs: torch.Tensor, cfg: RenderConfig) -> torch.Tensor:
@@ -49,6 +50,20 @@ def composite(alpha: torch.Tensor, z: torch.Tensor):
     return depth, var, w
 
 
+def surface_depth(alpha: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """(R,) depth where the occupancy first crosses 0.5 along the band, linear between the two samples around
+    it (differentiable in both); nan where the band holds no crossing (all below 0.5, or the first sample
+    already above). Unlike the composite, it moves one to one with the surface whatever the sample spacing."""
+    above = alpha >= 0.5
+    first = above.float().argmax(1)
+    ok = above.any(1) & (first >= 1)
+    i = first.clamp(min=1)[:, None]
+    a0, a1 = alpha.gather(1, i - 1)[:, 0], alpha.gather(1, i)[:, 0]
+    z0, z1 = z.gather(1, i - 1)[:, 0], z.gather(1, i)[:, 0]
+    d = z0 + (0.5 - a0) / (a1 - a0).clamp(min=1e-6) * (z1 - z0)
+    return torch.where(ok, d, torch.full_like(d, float('nan')))
+
+
 def decode_and_composite(decoders: Decoders, x: torch.Tensor, z: torch.Tensor, f_geo: torch.Tensor,
                          color_features: Callable[[torch.Tensor], torch.Tensor] | None, sample_valid: torch.Tensor,
                          cfg: RenderConfig) -> RenderResult:
@@ -70,7 +85,8 @@ def decode_and_composite(decoders: Decoders, x: torch.Tensor, z: torch.Tensor, f
         if len(keep):
             rgb = rgb.index_put((keep,), decoders.rgb(xf[keep], color_features(keep)))
         color = (w[..., None] * rgb.reshape(r, s, 3)).sum(1)
-    return RenderResult(depth, color, var, sample_valid.sum(1) >= cfg.min_valid_samples, w)
+    return RenderResult(depth, color, var, sample_valid.sum(1) >= cfg.min_valid_samples, w,
+                        surface=surface_depth(alpha, z))
 
 
 def render_rays(cloud: NeuralPointCloud, decoders: Decoders, origins: torch.Tensor, dirs: torch.Tensor,

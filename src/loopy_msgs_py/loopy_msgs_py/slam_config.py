@@ -83,6 +83,10 @@ class TrackingConfig:
     model_depth_max: float = tunable(3.0, "m: depth the 'model' prior integrates and aligns", lo=0.1, hi=100.0)
     model_max_blocks: int = tunable(9000, "voxel blocks the 'model' prior's TSDF holds at most (beyond, it is "
                                     'rebuilt from its newest 50 frames)', lo=100, hi=10_000_000)
+    depth: str = tunable('composite', "rendered depth the tracking loss compares: 'composite' (Eq. 2) or "
+                         "'surface' (the occupancy's 0.5 crossing)", 'tracking_depth')
+    depth_sigma: float = tunable(0.0, 'm: one depth std for every ray in place of the rendered one (0: the '
+                                 'rendered std, Eq. 3)', 'tracking_depth_sigma', lo=0.0, hi=100.0)
     variance_floor: float = tunable(1e-4, 'm^2 added to the rendered depth variance (Eq. 3 divides by its root)',
                                     lo=0.0, hi=1.0)
     lm_damping: float = tunable(1e-3, 'initial Levenberg-Marquardt damping (times diag(H))', lo=0.0, hi=1e6)
@@ -107,6 +111,8 @@ class MappingConfig:
                                lo=0, hi=1_000_000)
     pixels: int = tunable(5000, 'pixels per mapping iteration', 'mapping_pixels', lo=1, hi=10_000_000)
     lambda_m: float = tunable(0.1, 'colour weight of the mapping loss', 'lambda_m', lo=0.0, hi=1e3)
+    surface_weight: float = tunable(0.0, "weight of a depth loss on the occupancy's 0.5 crossing beside Eq. 4's "
+                                    'composite depth', 'mapping_surface_weight', lo=0.0, hi=100.0)
     geometry_fraction: float = tunable(0.4, 'share of iterations in the geometry-only stage', lo=0.0, hi=1.0)
     lr_geo_feat: float = tunable(0.03, 'learning rate of the geometry features', lo=0.0, hi=10.0)
     lr_col_feat: float = tunable(0.005, 'learning rate of the colour features', lo=0.0, hi=10.0)

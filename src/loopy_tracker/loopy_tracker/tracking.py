@@ -83,18 +83,24 @@ class FrameTracker:
 
     def _residuals(self, res, frame, pix, sigma=None):
         """Per-ray depth residual / sigma, colour residual (R, 3), the inlier mask (Eq. 3 and its mask) and
-        sigma, the rendered depth std (held constant, deviation 8), or the one given."""
+        sigma: the one given, else ``depth_sigma``, else the rendered depth std (held constant, deviation 8).
+        The rendered depth is the composite's (Eq. 2) or, with ``depth`` 'surface', the occupancy's 0.5
+        crossing (rays without one are left out)."""
         tc = self.cfg.tracking
         idx = torch.as_tensor(pix, device=frame.depth.device)
         d_obs, c_obs = frame.depth[idx], frame.rgb[idx]
-        depth_err = res.depth - d_obs
         valid = res.valid
+        if tc.depth == 'surface':
+            valid = valid & torch.isfinite(res.surface)
+            depth_err = torch.nan_to_num(res.surface) - d_obs
+        else:
+            depth_err = res.depth - d_obs
         if valid.sum() < 10:
             return None
         med = depth_err.detach().abs()[valid].median()
         valid = valid & (depth_err.detach().abs() < tc.outlier_factor * med.clamp(min=1e-3))
         if sigma is None:
-            sigma = torch.sqrt(res.variance.detach() + tc.variance_floor)
+            sigma = tc.depth_sigma or torch.sqrt(res.variance.detach() + tc.variance_floor)
         return depth_err / sigma, res.color - c_obs, valid, sigma
 
     def _adam(self, cloud, decoders, frame, pix, init_T_wc, iters) -> TrackingResult:
