@@ -1,9 +1,10 @@
 """loop_closer_node: place recognition, asynchronous submap registration and robust PGO (paper Sec. 3.2).
 
 Subscribes: colour, depth, camera_info (synchronised) and /loopy/tracked_frames (each frame's pose in its
-submap's frame, frame_id submap_<id>; conversions.tracked_frame). Publishes /loopy/corrections (geometry_msgs/PoseArray, latched:
-poses[i] is T_map<-submap_i for every submap so far), /loopy/loop_closures/markers (MarkerArray: accepted
-loop edges green, rejected red, between the corrected keyframe positions) and /loopy/loop_closer/status
+submap's frame, frame_id submap_<id>; conversions.tracked_frame). Publishes /loopy/corrections
+(geometry_msgs/PoseArray, latched: poses[i] is T_map<-submap_i for every submap so far),
+/loopy/loop_closures/markers (MarkerArray: accepted loop edges green, rejected red, between the corrected
+keyframe positions) and /loopy/loop_closer/status
 (diagnostic_msgs/DiagnosticArray: loops_detected, loops_accepted, pgo_runs, ...). Service ~/optimize
 (std_srvs/Trigger): waits for the queued registrations and runs the pose graph now, publishing its
 corrections, so a user needs no SIGINT for the final graph.

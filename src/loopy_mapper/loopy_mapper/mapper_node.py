@@ -35,7 +35,7 @@ from loopy_msgs_py.conversions.mesh import mesh_to_marker
 from loopy_msgs_py.conversions.model import cloud_state_to_msg, tensors_to_multiarray
 from loopy_msgs_py.conversions.pointcloud import xyz_rgb_to_cloud
 from loopy_msgs_py.conversions.pose import ns_to_stamp, pose_array_to_corrections
-from loopy_msgs_py.conversions.tracked_frame import msg_to_record
+from loopy_msgs_py.conversions.tracked_frame import TrackedFrameRecord, msg_to_record
 from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.graph_reset import offer_graph_reset
 from loopy_msgs_py.node_diagnostics import OK, WARN, NodeDiagnostics
@@ -66,7 +66,7 @@ class MapperNode(Node):
         self.session = MappingSession(cfg)
         self.mesh = None
         self.images: dict[int, tuple] = {}        # stamp -> (rgb, depth, intrinsics), waiting for a pose
-        self.poses: dict[int, object] = {}        # stamp -> TrackedFrameRecord (pose, submap, schedule)
+        self.poses: dict[int, TrackedFrameRecord] = {}     # stamp -> pose, submap and schedule
         self.t_map = 0.0
         self.pending_corrections: dict | None = None
         self.finalizing: threading.Thread | None = None
