@@ -15,8 +15,9 @@ import time
 import torch
 
 from loopy_mapper.mapping_session import MappingSession
-from loopy_mapper.submap import MappingSchedule, needs_new_submap
+from loopy_mapper.submap import needs_new_submap
 from loopy_msgs_py.bags.bag_io import read_bag_frames, read_ground_truth
+from loopy_msgs_py.mapping_schedule import MappingSchedule
 from loopy_msgs_py.slam_config import load_preset
 
 

@@ -8,8 +8,9 @@ from loopy_mapper.decoders import Decoders
 from loopy_mapper.finalize import StoredFrame, fuse_submaps, mesh_from_depth, refine, render_views
 from loopy_mapper.mapping_session import MappingSession
 from loopy_mapper.neural_point_cloud import NeuralPointCloud
-from loopy_mapper.submap import MappingSchedule, SubmapSet
+from loopy_mapper.submap import SubmapSet
 from loopy_mapper.decoders import make_decoders
+from loopy_msgs_py.mapping_schedule import MappingSchedule
 from loopy_msgs_py.slam_config import load_preset
 from loopy_msgs_py.synthetic.generate import SequenceSpec
 from loopy_msgs_py.synthetic.renderer import RoomRenderer

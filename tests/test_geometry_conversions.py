@@ -10,6 +10,7 @@ from loopy_msgs_py.conversions import camera_info as ci
 from loopy_msgs_py.conversions import pointcloud as pc
 from loopy_msgs_py.conversions import pose as ps
 from loopy_msgs_py.conversions import tracked_frame as tf
+from loopy_msgs_py.mapping_schedule import FrameSchedule
 
 
 def random_pose(seed):
@@ -166,12 +167,11 @@ def test_corrections_follow_the_newest_predecessor_and_round_trip():
 
 
 def test_tracked_frame_record_carries_pose_submap_and_schedule():
-    rec = tf.TrackedFrameRecord(1_700_000_000_123_456_789, 12, random_pose(3), 41, False, True, True)
+    rec = tf.TrackedFrameRecord(1_700_000_000_123_456_789, 12, random_pose(3), FrameSchedule(41, False, True, True))
     msg = tf.record_to_msg(rec)
     assert msg.header.frame_id == 'submap_12' and msg.width == 1
     back = tf.msg_to_record(msg)
-    assert (back.stamp_ns, back.submap_id, back.index, back.new_submap, back.mapping, back.keyframe) == \
-        (rec.stamp_ns, 12, 41, False, True, True)
+    assert (back.stamp_ns, back.submap_id, back.schedule) == (rec.stamp_ns, 12, FrameSchedule(41, False, True, True))
     np.testing.assert_allclose(back.T_local, rec.T_local, atol=1e-12)
     for frame in ('map', 'submap_x', 'submap_'):
         msg.header.frame_id = frame

@@ -10,11 +10,12 @@ from loopy_mapper.decoders import Decoders, make_decoders
 from loopy_mapper.frame import prepare_frame
 from loopy_mapper.mapping_session import MappingSession
 from loopy_mapper.neural_point_cloud import NeuralPointCloud
-from loopy_mapper.submap import MappingSchedule, SubmapSet, needs_new_submap, visible_points
+from loopy_mapper.submap import SubmapSet, needs_new_submap, visible_points
 from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.conversions import ConversionError
 from loopy_msgs_py.conversions.model import (cloud_state_to_msg, msg_to_cloud_state, multiarray_to_tensors,
                                              tensors_to_multiarray)
+from loopy_msgs_py.mapping_schedule import MappingSchedule
 from loopy_msgs_py.slam_config import load_preset
 from loopy_tracker.motion_prior import MotionPrior, constant_velocity
 from loopy_tracker.session import TrackingSession

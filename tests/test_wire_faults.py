@@ -16,6 +16,7 @@ from loopy_msgs_py.conversions.model import cloud_state_to_msg, tensors_to_multi
 from loopy_msgs_py.conversions.pointcloud import cloud_to_structured, structured_to_cloud
 from loopy_msgs_py.conversions.pose import corrections_to_pose_array, ns_to_stamp
 from loopy_msgs_py.conversions.tracked_frame import TrackedFrameRecord, record_to_msg
+from loopy_msgs_py.mapping_schedule import FrameSchedule
 from loopy_msgs_py.presets import preset_file
 from test_dds_processes import rclpy_node, start, stop  # noqa: F401  (rclpy_node is a fixture)
 
@@ -74,7 +75,7 @@ def test_malformed_graph_messages_are_rejected_and_nodes_keep_running(tmp_path, 
     # tracked frames: not a submap frame, a non-unit quaternion, a cloud that is no record; corrections with
     # a NaN position
     def tracked(stamp_ns, submap_id, qw=1.0):
-        msg = record_to_msg(TrackedFrameRecord(stamp_ns, submap_id, np.eye(4), 1, False, True, False))
+        msg = record_to_msg(TrackedFrameRecord(stamp_ns, submap_id, np.eye(4), FrameSchedule(1, False, True, False)))
         arr = cloud_to_structured(msg)
         arr['qw'] = qw
         return structured_to_cloud(arr, msg.header.frame_id, msg.header.stamp)

@@ -44,7 +44,6 @@ from loopy_msgs_py.rgbd_input import RGBDInput
 from loopy_msgs_py.slam_config import load_preset
 
 from .mapping_session import MappingSession
-from .submap import FrameSchedule
 
 
 class MapperNode(Node):
@@ -148,15 +147,13 @@ class MapperNode(Node):
         rgb, depth, intr = self.images.pop(stamp)
         rec = self.poses.pop(stamp)
         t0 = time.monotonic()
-        info = self.session.add_frame(stamp, rgb, depth, intr, rec.T_local,
-                                      FrameSchedule(rec.index, rec.new_submap, rec.mapping, rec.keyframe),
-                                      rec.submap_id)
+        info = self.session.add_frame(stamp, rgb, depth, intr, rec.T_local, rec.schedule, rec.submap_id)
         if info is None:
             return
         self._publish_model(stamp)
         self.t_map += time.monotonic() - t0
         if self.session.mapped % 10 == 1:
-            self.get_logger().info(f'frame {rec.index}: submap {info["submap"]}, {info["points"]} '
+            self.get_logger().info(f'frame {rec.schedule.index}: submap {info["submap"]}, {info["points"]} '
                                    f'points (+{info["points_added"]}), window {info["window"]}, '
                                    f'loss {info["loss"]:.4f}, '
                                    f'{self.t_map / self.session.mapped:.2f} s/mapping')

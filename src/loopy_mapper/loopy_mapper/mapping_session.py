@@ -17,6 +17,7 @@ from safetensors.numpy import save_file
 
 from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
+from loopy_msgs_py.mapping_schedule import FrameSchedule
 from loopy_msgs_py.slam_config import SlamConfig
 
 from .decoders import make_decoders
@@ -25,7 +26,7 @@ from .finalize import StoredFrame, color_vertices, fuse_submaps, image_quality, 
 from .mapping import preload_optimizer_runtime
 from .neural_point_cloud import NeuralPointCloud
 from .rendering import point_colors
-from .submap import FrameSchedule, Submap, SubmapSet
+from .submap import Submap, SubmapSet
 
 
 class MappingSession:

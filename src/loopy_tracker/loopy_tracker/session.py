@@ -16,10 +16,11 @@ from loopy_mapper.decoders import Decoders
 from loopy_mapper.frame import prepare_frame
 from loopy_mapper.mapping import preload_optimizer_runtime
 from loopy_mapper.neural_point_cloud import NeuralPointCloud
-from loopy_mapper.submap import FrameSchedule, MappingSchedule, needs_new_submap
+from loopy_mapper.submap import needs_new_submap
 from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.corrections import correction_of
 from loopy_msgs_py.frames import OPTICAL_IN_BASE, camera_start_pose
+from loopy_msgs_py.mapping_schedule import FrameSchedule, MappingSchedule
 from loopy_msgs_py.slam_config import SlamConfig
 
 from .motion_prior import MotionPrior

@@ -342,9 +342,7 @@ class TrackerNode(Node):
             kf = matrix_to_pose_stamped(f.T_local, stamp, topics.submap_frame(f.submap_id))
             self.kf_pub.publish(kf)
             self.get_logger().info(f'frame {f.index}: global keyframe, submap {f.submap_id}')
-        s = f.schedule
-        self.local_pub.publish(record_to_msg(TrackedFrameRecord(stamp_ns, f.submap_id, f.T_local, s.index, s.new_submap,
-                                                                s.mapping, s.keyframe)))
+        self.local_pub.publish(record_to_msg(TrackedFrameRecord(stamp_ns, f.submap_id, f.T_local, f.schedule)))
         self.pose_pub.publish(matrix_to_pose_stamped(f.T_wc, stamp, self.map_frame))
         self.odom_pub.publish(self._odometry(f, stamp))
         if self.tf_pubs is not None:

@@ -14,6 +14,7 @@ import numpy as np
 from geometry_msgs.msg import Pose
 from sensor_msgs.msg import PointCloud2
 
+from ..mapping_schedule import FrameSchedule
 from ..topics import submap_frame, submap_id
 from . import ConversionError
 from .pointcloud import cloud_to_structured, structured_to_cloud
@@ -28,17 +29,14 @@ class TrackedFrameRecord:
     stamp_ns: int
     submap_id: int
     T_local: np.ndarray          # T_submap<-camera
-    index: int
-    new_submap: bool
-    mapping: bool
-    keyframe: bool
+    schedule: FrameSchedule
 
 
 def record_to_msg(rec: TrackedFrameRecord) -> PointCloud2:
-    p = matrix_to_pose(rec.T_local)
+    p, s = matrix_to_pose(rec.T_local), rec.schedule
     arr = np.zeros(1, _DTYPE)
     arr[0] = (p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
-              p.orientation.w, rec.index, rec.new_submap, rec.mapping, rec.keyframe)
+              p.orientation.w, s.index, s.new_submap, s.mapping, s.keyframe)
     return structured_to_cloud(arr, submap_frame(rec.submap_id), ns_to_stamp(rec.stamp_ns))
 
 
@@ -56,5 +54,6 @@ def msg_to_record(msg: PointCloud2) -> TrackedFrameRecord:
     pose.position.x, pose.position.y, pose.position.z = float(r['x']), float(r['y']), float(r['z'])
     pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (
         float(r['qx']), float(r['qy']), float(r['qz']), float(r['qw']))
-    return TrackedFrameRecord(stamp_to_ns(msg.header.stamp), sid, pose_to_matrix(pose), int(r['index']),
-                              bool(r['new_submap']), bool(r['mapping']), bool(r['keyframe']))
+    return TrackedFrameRecord(stamp_to_ns(msg.header.stamp), sid, pose_to_matrix(pose),
+                              FrameSchedule(int(r['index']), bool(r['new_submap']), bool(r['mapping']),
+                                            bool(r['keyframe'])))
