@@ -279,7 +279,8 @@ def test_surface_depth_follows_the_camera_and_its_loss_moves_it_onto_the_wall():
             with torch.no_grad():
                 return render_rays(mapper.cloud, dec, t.expand(len(idx), 3),
                                    frame.dirs_cam[idx] @ torch.tensor(T[:3, :3], dtype=torch.float32).T,
-                                   frame.depth[idx], 2 * frame.r_add[idx.numpy()], cfg.render, with_color=False)
+                                   frame.depth[idx], 2 * frame.r_add[idx.numpy()], cfg.render, with_color=False,
+                                   surface=True)
         near, at, far = render(-4e-3), render(0.0), render(4e-3)
         ok = at.valid & torch.isfinite(near.surface) & torch.isfinite(at.surface) & torch.isfinite(far.surface)
         return (float(ok.float().mean()), float(((near.surface - far.surface) / 8e-3)[ok].median()),

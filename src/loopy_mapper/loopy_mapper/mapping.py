@@ -199,7 +199,7 @@ class Mapper:
             q = pool.samples(rays)
             fc = None if geometry_stage else (lambda keep: pool.features(f_col, q[keep]))
             res = decode_and_composite(dec, pool.x[rays], pool.z[rays], pool.features(f_geo, q), fc,
-                                       pool.sample_valid[rays], cfg.render)
+                                       pool.sample_valid[rays], cfg.render, surface=mc.surface_weight > 0)
             loss = (res.depth - pool.depth_obs[rays]).abs().mean()
             if mc.surface_weight > 0:
                 ok = torch.isfinite(res.surface)

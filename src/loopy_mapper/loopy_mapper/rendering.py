@@ -25,7 +25,7 @@ class RenderResult:
     valid: torch.Tensor       # (R,) bool: at least min_valid_samples samples had neighbours
     weights: torch.Tensor | None = None   # (R, S) volume-rendering weights
     samples: torch.Tensor | None = None   # (R, S, 3) sample positions, a leaf requiring grad (sample_grad)
-    surface: torch.Tensor | None = None   # (R,) depth of the occupancy's first 0.5 crossing (nan: none in the band)
+    surface: torch.Tensor | None = None   # (R,) the occupancy's first 0.5 crossing (nan: none in the band), if asked
 
 
 def sample_depths(depth_obs: torch.Tensor, cfg: RenderConfig) -> torch.Tensor:
@@ -66,7 +66,7 @@ def surface_depth(alpha: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
 
 def decode_and_composite(decoders: Decoders, x: torch.Tensor, z: torch.Tensor, f_geo: torch.Tensor,
                          color_features: Callable[[torch.Tensor], torch.Tensor] | None, sample_valid: torch.Tensor,
-                         cfg: RenderConfig) -> RenderResult:
+                         cfg: RenderConfig, surface: bool = False) -> RenderResult:
     """x (R, S, 3), z (R, S), interpolated geometry features (R, S, C), sample_valid (R, S).
 
     ``color_features(i)`` gives the interpolated colour features of the flat sample indices i. The colour
@@ -86,12 +86,13 @@ def decode_and_composite(decoders: Decoders, x: torch.Tensor, z: torch.Tensor, f
             rgb = rgb.index_put((keep,), decoders.rgb(xf[keep], color_features(keep)))
         color = (w[..., None] * rgb.reshape(r, s, 3)).sum(1)
     return RenderResult(depth, color, var, sample_valid.sum(1) >= cfg.min_valid_samples, w,
-                        surface=surface_depth(alpha, z))
+                        surface=surface_depth(alpha, z) if surface else None)
 
 
 def render_rays(cloud: NeuralPointCloud, decoders: Decoders, origins: torch.Tensor, dirs: torch.Tensor,
                 depth_obs: torch.Tensor, r_query: np.ndarray, cfg: RenderConfig, k: int = 8,
-                min_neighbors: int = 2, with_color: bool = True, sample_grad: bool = False) -> RenderResult:
+                min_neighbors: int = 2, with_color: bool = True, sample_grad: bool = False,
+                surface: bool = False) -> RenderResult:
     """Render rays whose samples may move (tracking): neighbours are searched at the current positions and
     the interpolation stays differentiable in the sample positions (``sample_grad``: with respect to the
     samples themselves, returned as ``samples``, rather than to the origins and directions)."""
@@ -108,7 +109,8 @@ def render_rays(cloud: NeuralPointCloud, decoders: Decoders, origins: torch.Tens
         kc = keep.cpu()
         return cloud.interpolate(xf[keep], Neighbours(nb.index[kc], nb.count[kc]), cloud.f_col)
 
-    res = decode_and_composite(decoders, x, z, f_geo, color_features if with_color else None, valid.float(), cfg)
+    res = decode_and_composite(decoders, x, z, f_geo, color_features if with_color else None, valid.float(), cfg,
+                               surface)
     res.samples = x if sample_grad else None
     return res
 

@@ -79,7 +79,8 @@ class FrameTracker:
         idx = torch.as_tensor(pix, device=frame.depth.device)
         rc, pc = self.cfg.render, self.cfg.points
         return render_rays(cloud, decoders, t.expand(len(pix), 3), frame.dirs_cam[idx] @ R.T, frame.depth[idx],
-                           2 * frame.r_add[pix], rc, pc.knn, pc.min_neighbors, sample_grad=sample_grad)
+                           2 * frame.r_add[pix], rc, pc.knn, pc.min_neighbors, sample_grad=sample_grad,
+                           surface=self.cfg.tracking.depth == 'surface')
 
     def _residuals(self, res, frame, pix, sigma=None):
         """Per-ray depth residual / sigma, colour residual (R, 3), the inlier mask (Eq. 3 and its mask) and
