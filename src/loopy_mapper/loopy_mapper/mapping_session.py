@@ -56,8 +56,7 @@ class MappingSession:
         mapping = schedule.mapping or new_submap
         held_back = self.is_held_back(index, mapping)
         if new_submap or index % self.cfg.mapping.mesh_every == 0 or held_back:
-            sid = self.submaps.active.id + 1 if new_submap and self.submaps.active else \
-                (self.submaps.active.id if self.submaps.active else 0)
+            sid = (active.id + 1 if new_submap else active.id) if active else 0
             self.stored.append(StoredFrame(index, rgb, depth, intr, sid, T_local.copy(), held_back))
             if new_submap:
                 self.keyframe_indices.add(index)

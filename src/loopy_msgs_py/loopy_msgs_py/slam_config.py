@@ -9,6 +9,7 @@ file feeds ``--params-file``. Any field also answers to its dotted path (``track
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, fields, is_dataclass
 
 from .presets import coerce, preset_params
@@ -194,10 +195,11 @@ class SlamConfig:
         Keys that are no configuration key are left to the caller: one preset file configures every node,
         and each node also has its own parameters (node_runtime refuses what nobody reads)."""
         table = _table()
+        sections = {path[0] for path in table.values() if len(path) > 1}
         for key, value in params.items():
             path = table.get(key)
             if path is None:
-                if key.split('.', 1)[0] in _SECTIONS:
+                if key.split('.', 1)[0] in sections:
                     raise ValueError(f'unknown parameter {key}')
                 continue
             owner, name, meta = _leaf(self, path)
@@ -242,18 +244,15 @@ def _walk(cfg, prefix=()):
             yield prefix + (f.name,), f, cfg
 
 
-_SECTIONS = ('points', 'render', 'tracking', 'mapping', 'submaps', 'loop')
-_TABLE: dict[str, tuple] = {}
-
-
+@functools.cache
 def _table() -> dict[str, tuple]:
     """key (flat name and dotted path) -> field path."""
-    if not _TABLE:
-        for path, spec, _ in _walk(SlamConfig()):
-            _TABLE['.'.join(path)] = path
-            if spec.metadata['key']:
-                _TABLE[spec.metadata['key']] = path
-    return _TABLE
+    table = {}
+    for path, spec, _ in _walk(SlamConfig()):
+        table['.'.join(path)] = path
+        if spec.metadata['key']:
+            table[spec.metadata['key']] = path
+    return table
 
 
 def load_preset(name: str, overrides: dict | None = None) -> SlamConfig:

@@ -38,9 +38,10 @@ class ModelAlignment:
     world turned 90 degrees about the camera's y axis, as a z-up map is), so poses are re-based on entry.
 
     The model holds at most ``max_blocks`` voxel blocks (0: no limit): beyond, it is rebuilt from the newest
-    of the last ``REBUILD_FRAMES`` frames. Unbounded, its blocks grow with every surface that drift displaces: 10 laps of the
-    bundled bag live took the tracker from 1.2 to 2.1 GB, and its prior alone, on every 10th frame, from 0.9 to
-    4.2 GB (bench/bench_soak.py). One lap of the bundled bag fills 6,800 blocks, fr1/rpy's 718 frames 2,800."""
+    of the last ``REBUILD_FRAMES`` frames. Unbounded, its blocks grow with every surface that drift displaces:
+    10 laps of the bundled bag live took the tracker from 1.2 to 2.1 GB, and its prior alone, on every 10th
+    frame, from 0.9 to 4.2 GB (bench/bench_soak.py). One lap of the bundled bag fills 6,800 blocks, fr1/rpy's
+    718 frames 2,800."""
 
     REBUILD_FRAMES = 50
 
