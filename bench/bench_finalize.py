@@ -32,7 +32,7 @@ def main() -> None:
     torch.set_num_threads(a.threads)
     frames, _ = read_bag_frames(a.bag)
     _, gt = read_ground_truth(a.bag)
-    session = MappingSession(load_preset(a.preset, dict(kv.split('=', 1) for kv in a.set)))
+    session = MappingSession(load_preset(a.preset, dict(kv.split('=', 1) for kv in a.set), strict=True))
     keyframe = None
     schedule = MappingSchedule(session.cfg.mapping.every, session.cfg.mapping.keyframe_every)
     t0 = time.monotonic()

@@ -34,6 +34,10 @@ def test_configs_reject_wrong_types_by_name():
     with pytest.raises(ValueError, match='unknown parameter loop.registration.voxels'):
         SlamConfig().apply({'loop.registration.voxels': 0.1})
     assert SlamConfig().apply({'tracking.iters': 7.0}).tracking.iters == 7
+    # a section field without a flat name is reached only by its dotted path; a user's override must say so
+    with pytest.raises(ValueError, match='unknown parameter r_add_min'):
+        load_preset('cpu', {'r_add_min': 0.01}, strict=True)
+    assert load_preset('cpu', {'points.r_add_min': 0.01}, strict=True).points.r_add_min == 0.01
 
 
 def test_every_shipped_preset_loads_and_its_keys_are_read():

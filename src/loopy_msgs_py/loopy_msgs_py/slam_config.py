@@ -255,7 +255,12 @@ def _table() -> dict[str, tuple]:
     return table
 
 
-def load_preset(name: str, overrides: dict | None = None) -> SlamConfig:
+def load_preset(name: str, overrides: dict | None = None, strict: bool = False) -> SlamConfig:
+    """The preset with ``overrides`` applied. ``strict``: an override that is no configuration key is an
+    error (a user's ``--set``), where a node's parameters also hold its own keys."""
+    unknown = sorted(set(overrides or {}) - SlamConfig.keys()) if strict else []
+    if unknown:
+        raise ValueError(f'unknown parameter {", ".join(unknown)} (loopy_msgs_py.slam_config lists the keys)')
     return SlamConfig().apply(preset_params(name)).apply(overrides or {})
 
 

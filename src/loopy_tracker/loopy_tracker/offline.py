@@ -31,7 +31,7 @@ from loopy_mapper.mapping_session import MappingSession
 from loopy_mapper.rendering import render_frame
 from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.evaluation.run_score import finalize_metrics, score_run
-from loopy_msgs_py.slam_config import SlamConfig, load_preset
+from loopy_msgs_py.slam_config import load_preset
 
 from .session import TrackingSession
 
@@ -60,10 +60,7 @@ def open_frames(path: str, max_frames: int = 0):
 def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu', max_frames: int = 0,
                 render_every: int = 50, overrides: dict | None = None, tracking: str | None = None,
                 loop_closure: bool = True, deterministic: bool = False, finalize: bool = True, log=print) -> dict:
-    unknown = sorted(set(overrides or {}) - SlamConfig.keys())
-    if unknown:
-        raise ValueError(f'unknown parameter {", ".join(unknown)} (loopy_msgs_py.slam_config lists the keys)')
-    cfg = load_preset(preset, overrides)
+    cfg = load_preset(preset, overrides, strict=True)
     cfg.device = device
     if tracking:
         cfg.tracking.mode = tracking
