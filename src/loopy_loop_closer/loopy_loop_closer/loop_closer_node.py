@@ -36,6 +36,7 @@ from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.graph_reset import offer_graph_reset
 from loopy_msgs_py.node_diagnostics import OK, NodeDiagnostics
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node, settle_parameters
+from loopy_msgs_py.output_files import WriteFailures
 from loopy_msgs_py.rgbd_input import RGBDInput
 from loopy_msgs_py.slam_config import load_preset
 
@@ -55,7 +56,9 @@ class LoopCloserNode(Node):
         params = parameters_dict(self)
         config = load_preset(str(params.get('preset', 'cpu')), params)
         cfg = config.loop
-        self.session = LoopCloserSession(cfg, vocabulary, Path(state_dir) if state_dir else None)
+        self.writes = WriteFailures(lambda text: self.get_logger().error(text))
+        self._session_args = (cfg, vocabulary, Path(state_dir) if state_dir else None, self.writes)
+        self.session = LoopCloserSession(*self._session_args)
         self.images: dict[int, tuple] = {}
         self.poses: dict[int, tuple[int, np.ndarray]] = {}
         latched = topics.latched_qos()
@@ -69,7 +72,6 @@ class LoopCloserNode(Node):
         NodeDiagnostics(self, 'loop closure', lambda: (OK, 'running', self.session.status()))
         self.create_timer(0.2, self._poll)
         self.create_service(Trigger, '~/optimize', self._srv_optimize)
-        self._session_args = (cfg, vocabulary, Path(state_dir) if state_dir else None)
         offer_graph_reset(self, self._reset)
         restored = len(self.session.submaps)
         self.get_logger().info(f'loop closure: {vocabulary.words}-word vocabulary, top {cfg.top_k}, gap {cfg.min_gap}, '

@@ -18,6 +18,7 @@ import numpy as np
 import open3d as o3d
 
 from loopy_msgs_py.camera_model import Intrinsics
+from loopy_msgs_py.output_files import WriteFailures, write_point_cloud, write_text
 from loopy_msgs_py.rotation import rotation_angle_deg
 from loopy_msgs_py.slam_config import LoopClosureConfig
 
@@ -53,8 +54,10 @@ class Stats:
 
 
 class LoopCloserSession:
-    def __init__(self, cfg: LoopClosureConfig, vocabulary: Vocabulary, state_dir: Path | None = None):
+    def __init__(self, cfg: LoopClosureConfig, vocabulary: Vocabulary, state_dir: Path | None = None,
+                 writes: WriteFailures | None = None):
         self.cfg = cfg
+        self.writes = writes or WriteFailures()    # a state write that fails is reported, and the session goes on
         self.places = PlaceRecognizer(vocabulary, cfg.top_k, cfg.min_gap)
         self.graph = SubmapPoseGraph(cfg.l_min, cfg.loop_lambda, cfg.registration.icp_distance)
         self.submaps: dict[int, SubmapRecord] = {}
@@ -95,7 +98,7 @@ class LoopCloserSession:
             return
         rec.cloud = rec.surface.point_cloud()
         rec.surface = None                          # the TSDF is no longer needed
-        self._save_submap(rec)
+        self.writes.attempt(f'the loop-closure state in {self.state_dir}', self._save_submap, rec)
         prev = self.submaps.get(sid - 1)
         if prev is not None and prev.cloud is not None:
             self.pending.append(self.pool.submit(self._register, sid, sid - 1, 'odometry'))
@@ -149,7 +152,7 @@ class LoopCloserSession:
             else:
                 self.stats.loops_registered += 1
                 self.graph.add_loop(c)
-            self._save_constraint(kind, c)
+            self.writes.attempt(f'the loop-closure state in {self.state_dir}', self._save_constraint, kind, c)
             self.dirty = True
         if not self.dirty or not self.graph.loops:
             return None
@@ -174,7 +177,7 @@ class LoopCloserSession:
         self.stats.pgo_runs += 1
         self.stats.loops_accepted = len(self.result.accepted)
         self.corrections = self.result.corrections
-        self._save_corrections()
+        self.writes.attempt(f'the loop-closure state in {self.state_dir}', self._save_corrections)
         return self.corrections
 
     def optimize_now(self) -> dict[int, np.ndarray] | None:
@@ -206,7 +209,7 @@ class LoopCloserSession:
             return
         d = self.state_dir / f'submap_{rec.id:03d}'
         d.mkdir(parents=True, exist_ok=True)
-        o3d.io.write_point_cloud(str(d / 'surface.ply'), rec.cloud)
+        write_point_cloud(d / 'surface.ply', rec.cloud)
         entry = self.places.entries[rec.id]
         words = np.array(list(entry.bow.keys()), np.int64)
         np.savez(d / 'keyframe.npz', keyframe_T=rec.keyframe_T, s_min=entry.s_min, words=words,
@@ -218,16 +221,15 @@ class LoopCloserSession:
         self.state_dir.mkdir(parents=True, exist_ok=True)
         np.savez(self.state_dir / f'{kind}_{c.source:03d}_{c.target:03d}.npz', source=c.source, target=c.target,
                  transformation=c.transformation, information=c.information, fitness=c.fitness, rmse=c.rmse)
-        (self.state_dir / 'stats.json').write_text(json.dumps(self.status()) + '\n')
+        write_text(self.state_dir / 'stats.json', json.dumps(self.status()) + '\n')
 
     def _save_corrections(self) -> None:
         """corrections.json: T_map<-submap per submap id after the last pose-graph run (a stop keeps them)."""
         if self.state_dir is None:
             return
         self.state_dir.mkdir(parents=True, exist_ok=True)
-        tmp = self.state_dir / 'corrections.json.tmp'
-        tmp.write_text(json.dumps({str(k): np.asarray(T).tolist() for k, T in sorted(self.corrections.items())}))
-        tmp.replace(self.state_dir / 'corrections.json')
+        write_text(self.state_dir / 'corrections.json',
+                   json.dumps({str(k): np.asarray(T).tolist() for k, T in sorted(self.corrections.items())}))
 
     def _load_state(self) -> None:
         """Rebuild from what an earlier run of this node saved: completed submaps, BoW entries, edges."""

@@ -14,8 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
+from safetensors.torch import save as safetensors_bytes
 from torch import nn
+
+from loopy_msgs_py.output_files import write_bytes
 
 
 class GaussianFourierFeatures(nn.Module):
@@ -93,7 +96,7 @@ class Decoders(nn.Module):
         return self
 
     def save(self, path: str | Path) -> None:
-        save_file({k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}, str(path))
+        write_bytes(path, safetensors_bytes({k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}))
 
     def load(self, path: str | Path, only: str | None = None) -> 'Decoders':
         """Load all tensors, or only those under ``only`` ('geometry', 'color')."""

@@ -40,6 +40,7 @@ from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.graph_reset import offer_graph_reset
 from loopy_msgs_py.node_diagnostics import OK, WARN, NodeDiagnostics
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node, settle_parameters
+from loopy_msgs_py.output_files import WriteFailures
 from loopy_msgs_py.rgbd_input import RGBDInput
 from loopy_msgs_py.slam_config import load_preset
 
@@ -56,6 +57,7 @@ class MapperNode(Node):
         self.output_dir = d('output_dir', '')
         self.save_dir = d('save_dir', str(Path(self.output_dir) / 'mapper') if self.output_dir else '')
         self.map_frame = d('map_frame', topics.MAP_FRAME)
+        self.writes = WriteFailures(lambda text: self.get_logger().error(text))
         self.max_pending = int(d('max_pending_frames', 300))
         self.finalize_threads = int(d('finalize_threads', 2))
         params = parameters_dict(self)
@@ -198,9 +200,9 @@ class MapperNode(Node):
         self.mesh_pub.publish(mesh_to_marker(np.asarray(mesh.vertices), np.asarray(mesh.triangles),
                                              np.asarray(mesh.vertex_colors), self.map_frame,
                                              self.get_clock().now().to_msg()))
-        if self.save_dir:
-            self._save(Path(self.save_dir))
-            self.session.write_finalize(Path(self.save_dir), stats, renders, views)
+        if self.save_dir and self._save(Path(self.save_dir)):
+            self.writes.attempt(f'the finalize outputs to {self.save_dir}', self.session.write_finalize,
+                                Path(self.save_dir), stats, renders, views)
         self.get_logger().info(f'finalize: {stats["points_before_fusion"]} -> {stats["points_after_fusion"]} points, '
                                f'held-back PSNR {stats["psnr_db_before_refinement"]:.2f} -> '
                                f'{stats.get("psnr_db", float("nan")):.2f} dB ({stats["held_back_views"]} views), '
@@ -223,8 +225,8 @@ class MapperNode(Node):
             response.success = False
             response.message = 'no save_dir (set output_dir or save_dir)' if not self.save_dir else 'nothing mapped yet'
             return response
-        out = self._save(Path(self.save_dir))
-        response.success, response.message = True, str(out)
+        response.success = self._save(Path(self.save_dir))
+        response.message = self.save_dir if response.success else f'could not write {self.save_dir} (see the log)'
         return response
 
     def _reset(self) -> str:
@@ -238,10 +240,15 @@ class MapperNode(Node):
         self.input.restart()
         return f'{n} submaps dropped'
 
-    def _save(self, out: Path) -> Path:
-        written = self.session.write_outputs(out, self.mesh)
+    def _save(self, out: Path) -> bool:
+        """The map, model and trajectory to ``out``; False (reported once) when the disk refuses them."""
+        try:
+            written = self.session.write_outputs(out, self.mesh)
+        except OSError as exc:
+            self.writes.report(f'the map to {out}', exc)
+            return False
         self.get_logger().info(f'saved to {out}: {written}')
-        return out
+        return True
 
     def finish(self) -> None:
         if self.finalizing is not None:

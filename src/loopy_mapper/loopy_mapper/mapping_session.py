@@ -9,15 +9,15 @@ import json
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 import open3d as o3d
 import torch
-from safetensors.numpy import save_file
+from safetensors.numpy import save as safetensors_bytes
 
 from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
 from loopy_msgs_py.mapping_schedule import FrameSchedule
+from loopy_msgs_py.output_files import write_bytes, write_image, write_point_cloud, write_text, write_triangle_mesh
 from loopy_msgs_py.slam_config import SlamConfig
 
 from .decoders import make_decoders
@@ -163,7 +163,8 @@ class MappingSession:
         out.mkdir(parents=True, exist_ok=True)
         self.decoders.save(out / 'decoders.safetensors')
         if self.final is not None:
-            save_file({k: np.ascontiguousarray(v) for k, v in self.final.state().items()}, str(out / 'model.safetensors'))
+            write_bytes(out / 'model.safetensors',
+                        safetensors_bytes({k: np.ascontiguousarray(v) for k, v in self.final.state().items()}))
         index = []
         for s in self.submaps.submaps:
             state = s.cloud.state()
@@ -172,12 +173,12 @@ class MappingSession:
                          frame_stamps_ns=np.array([f[0] for f in s.frames], np.int64),
                          frame_poses=np.array([f[1] for f in s.frames], np.float64).reshape(-1, 4, 4))
             name = f'submap_{s.id:03d}.safetensors'
-            save_file({k: np.ascontiguousarray(v) for k, v in state.items()}, str(out / name))
+            write_bytes(out / name, safetensors_bytes({k: np.ascontiguousarray(v) for k, v in state.items()}))
             index.append({'id': s.id, 'file': name, 'points': len(s.cloud), 'keyframe_index': s.keyframe_index,
                           'keyframe_stamp': s.keyframe_stamp, 'frames': len(s.frames),
                           'local_keyframes': len(s.mapper.keyframes), 'windows': s.windows})
-        (out / 'submaps.json').write_text(json.dumps({'submaps': index, 'frames': self.frames,
-                                                      'mapped': self.mapped}, indent=2) + '\n')
+        write_text(out / 'submaps.json', json.dumps({'submaps': index, 'frames': self.frames, 'mapped': self.mapped},
+                                                   indent=2) + '\n')
         return out
 
     def write_outputs(self, out: Path, mesh: o3d.geometry.TriangleMesh | None = None) -> str:
@@ -187,9 +188,9 @@ class MappingSession:
         xyz, rgb = self.map_cloud()
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.astype(np.float64)))
         pcd.colors = o3d.utility.Vector3dVector(rgb.astype(np.float64) / 255.0)
-        o3d.io.write_point_cloud(str(out / 'map.ply'), pcd)
+        write_point_cloud(out / 'map.ply', pcd)
         if mesh is not None:
-            o3d.io.write_triangle_mesh(str(out / 'mesh.ply'), mesh)
+            write_triangle_mesh(out / 'mesh.ply', mesh)
         stamps, poses = self.trajectory()
         if stamps:
             write_tum_trajectory(out / 'trajectory.txt', stamps, poses)
@@ -199,9 +200,9 @@ class MappingSession:
     def write_finalize(self, out: Path, stats: dict, renders, views) -> None:
         """finalize.json and the end-of-capture renders beside their input frames."""
         out.mkdir(parents=True, exist_ok=True)
-        (out / 'finalize.json').write_text(json.dumps(stats, indent=2) + '\n')
+        write_text(out / 'finalize.json', json.dumps(stats, indent=2) + '\n')
         rdir = out / 'renders'
         rdir.mkdir(exist_ok=True)
         for (_, color, _), (f, _) in zip(renders, views):
-            cv2.imwrite(str(rdir / f'{f.index:05d}.png'), color[..., ::-1])
-            cv2.imwrite(str(rdir / f'{f.index:05d}_input.png'), f.rgb[..., ::-1])
+            write_image(rdir / f'{f.index:05d}.png', color[..., ::-1])
+            write_image(rdir / f'{f.index:05d}_input.png', f.rgb[..., ::-1])

@@ -15,6 +15,7 @@ def extract_outputs(out: Path) -> dict:
     from .conversions.pointcloud import cloud_to_xyz_rgb
     from .conversions.pose import path_to_matrices, pose_stamped_to_matrix, stamp_to_sec
     from .evaluation.trajectory_metrics import write_tum_trajectory
+    from .output_files import write_point_cloud
 
     m: dict = {'frames_tracked': 0}
     rec = out / 'output.mcap'
@@ -45,7 +46,7 @@ def extract_outputs(out: Path) -> dict:
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz.astype(np.float64)))
         if rgb is not None:
             pc.colors = o3d.utility.Vector3dVector(rgb.astype(np.float64) / 255.0)
-        o3d.io.write_point_cloud(str(out / 'map.ply'), pc)
+        write_point_cloud(out / 'map.ply', pc)
     status = {}
     for msg in iter_bag(rec, {topics.LOOP_STATUS}):
         status = {kv.key: kv.value for st in msg.decode().status for kv in st.values}

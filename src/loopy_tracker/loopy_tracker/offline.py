@@ -22,7 +22,6 @@ import sys
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 
@@ -31,6 +30,7 @@ from loopy_mapper.mapping_session import MappingSession
 from loopy_mapper.rendering import render_frame
 from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.evaluation.run_score import finalize_metrics, score_run
+from loopy_msgs_py.output_files import write_image
 from loopy_msgs_py.slam_config import load_preset
 
 from .session import TrackingSession
@@ -151,9 +151,9 @@ def write_submap_renders(renders: Path, kept: dict, mapper: MappingSession, cfg)
     for k, (f, sid, T) in kept.items():
         pf = prepare_frame(f.rgb, f.depth, f.intrinsics, cfg.points, cfg.device)
         depth, color, _ = render_frame(mapper.submaps.submaps[sid].cloud, mapper.decoders, pf, T, cfg.render)
-        cv2.imwrite(str(renders / f'{k:05d}_color.png'), color[..., ::-1])
-        cv2.imwrite(str(renders / f'{k:05d}_depth.png'), np.clip(depth * 1000, 0, 65535).astype(np.uint16))
-        cv2.imwrite(str(renders / f'{k:05d}_input.png'), f.rgb[..., ::-1])
+        write_image(renders / f'{k:05d}_color.png', color[..., ::-1])
+        write_image(renders / f'{k:05d}_depth.png', np.clip(depth * 1000, 0, 65535).astype(np.uint16))
+        write_image(renders / f'{k:05d}_input.png', f.rgb[..., ::-1])
 
 
 def run_on_cpus(n: int, argv: list[str]) -> None:

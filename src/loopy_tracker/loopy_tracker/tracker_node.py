@@ -36,6 +36,7 @@ from loopy_msgs_py.conversions.pose import (matrices_to_path, matrix_to_odometry
                                            pose_array_to_corrections, pose_to_matrix, stamp_to_ns)
 from loopy_msgs_py.conversions.tracked_frame import TrackedFrameRecord, record_to_msg
 from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
+from loopy_msgs_py.output_files import WriteFailures, write_text
 from loopy_msgs_py.frames import (DEFAULT_BASE_TO_CAMERA, base_pose, camera_start_pose, extrinsic, twist,
                                   world_covariance_to_base)
 from loopy_msgs_py.graph_reset import offer_graph_reset
@@ -367,12 +368,17 @@ class TrackerNode(Node):
                                f'odometry failures, {self.session.prior.model_failures} model alignment failures')
         if self.output_dir and frames:
             out = Path(self.output_dir) / 'tracker'
-            out.mkdir(parents=True, exist_ok=True)
-            write_tum_trajectory(out / 'trajectory.txt', [x.stamp_ns * 1e-9 for x in frames], self.session.map_poses())
-            stats = {**self.session.stats(), 'frames_superseded': self.dropped, 'frames_rejected': self.input.rejected,
-                     'frames_rejected_by_reason': dict(self.input.rejected_by)}
-            (out / 'tracking_stats.json').write_text(json.dumps(stats, indent=2) + '\n')
-            self.get_logger().info(f'trajectory saved to {out / "trajectory.txt"}')
+            if WriteFailures(lambda text: self.get_logger().error(text)).attempt(
+                    f'the trajectory to {out}', self._write_outputs, out):
+                self.get_logger().info(f'trajectory saved to {out / "trajectory.txt"}')
+
+    def _write_outputs(self, out: Path) -> None:
+        out.mkdir(parents=True, exist_ok=True)
+        frames = self.session.frames
+        write_tum_trajectory(out / 'trajectory.txt', [x.stamp_ns * 1e-9 for x in frames], self.session.map_poses())
+        stats = {**self.session.stats(), 'frames_superseded': self.dropped, 'frames_rejected': self.input.rejected,
+                 'frames_rejected_by_reason': dict(self.input.rejected_by)}
+        write_text(out / 'tracking_stats.json', json.dumps(stats, indent=2) + '\n')
 
 
 def main(args=None) -> int:
