@@ -64,6 +64,16 @@ def test_writers_raise_on_a_full_disk_and_keep_the_old_file(small_tmpfs):
     assert writes.count['the map'] == 3
 
 
+def test_a_read_only_directory_is_an_error_and_leaves_the_old_file(small_tmpfs):
+    write_point_cloud(small_tmpfs / 'map.ply', cloud(100))
+    subprocess.run(['mount', '-o', 'remount,ro', str(small_tmpfs)], check=True)
+    for write in (lambda: write_point_cloud(small_tmpfs / 'map.ply', cloud(200)),
+                  lambda: write_image(small_tmpfs / 'render.png', np.zeros((8, 8, 3), np.uint8))):
+        with pytest.raises(OSError, match='Read-only file system'):
+            write()
+    assert len(o3d.io.read_point_cloud(str(small_tmpfs / 'map.ply')).points) == 100
+
+
 def test_graph_on_a_full_disk_logs_one_error_per_output_and_tracks_every_frame(small_tmpfs, ros_env, small_bag,
                                                                                 tmp_path):
     """The tracker, mapper and loop closer write into a full output directory: each says once what it could
