@@ -101,27 +101,38 @@ class BagWriter:
     def __exit__(self, *exc):
         self.close()
 
+def frame_messages(rgb: np.ndarray, depth_m: np.ndarray, intrinsics, stamp, frame_id: str = topics.CAMERA_OPTICAL_FRAME,
+                   compressed: bool = False, color_format: str = 'jpeg', jpeg_quality: int = 90,
+                   depth_encoding: str = '16UC1') -> tuple:
+    """(colour, depth, camera_info) of one frame as a camera driver publishes them; ``compressed``: the
+    image_transport compressed forms (jpeg or png colour, compressedDepth PNG in millimetres)."""
+    if compressed:
+        color = numpy_to_compressed(rgb, color_format, stamp, frame_id, jpeg_quality)
+        depth = numpy_to_compressed(np.clip(np.rint(depth_m * 1000.0), 0, 65535).astype(np.uint16), stamp=stamp,
+                                    frame_id=frame_id)
+    else:
+        color = numpy_to_image(rgb, 'rgb8', stamp, frame_id)
+        depth = depth_to_image(depth_m, depth_encoding, stamp, frame_id)
+    info = intrinsics_to_camera_info(intrinsics, frame_id=frame_id)
+    info.header.stamp = stamp
+    return color, depth, info
+
+
 def write_dataset_bag(dataset: RGBDDataset, out: str | Path, storage: str = 'mcap',
                       depth_encoding: str = '16UC1', compressed_images: bool = False,
                       color_format: str = 'jpeg', jpeg_quality: int = 90, progress=None,
                       frame_id: str = topics.CAMERA_OPTICAL_FRAME) -> Path:
     """One bag with colour, depth, camera_info and ground-truth pose per frame, stamped with dataset time."""
     with BagWriter(out, storage, compress=True) as bag:
-        info = intrinsics_to_camera_info(dataset.intrinsics, frame_id=frame_id)
         for i in range(len(dataset)):
             f = dataset[i]
             stamp = sec_to_stamp(f.stamp)
             ns = stamp_to_ns(stamp)
-            if compressed_images:
-                color = numpy_to_compressed(f.rgb, color_format, stamp, frame_id, jpeg_quality)
-                bag.write(topics.COLOR_IMAGE + COMPRESSED_SUFFIX['color'], color, ns)
-                mm = np.clip(np.rint(f.depth * 1000.0), 0, 65535).astype(np.uint16)
-                bag.write(topics.DEPTH_IMAGE + COMPRESSED_SUFFIX['depth'],
-                          numpy_to_compressed(mm, stamp=stamp, frame_id=frame_id), ns)
-            else:
-                bag.write(topics.COLOR_IMAGE, numpy_to_image(f.rgb, 'rgb8', stamp, frame_id), ns)
-                bag.write(topics.DEPTH_IMAGE, depth_to_image(f.depth, depth_encoding, stamp, frame_id), ns)
-            info.header.stamp = stamp
+            color, depth, info = frame_messages(f.rgb, f.depth, dataset.intrinsics, stamp, frame_id, compressed_images,
+                                                color_format, jpeg_quality, depth_encoding)
+            suffix = COMPRESSED_SUFFIX if compressed_images else {'color': '', 'depth': ''}
+            bag.write(topics.COLOR_IMAGE + suffix['color'], color, ns)
+            bag.write(topics.DEPTH_IMAGE + suffix['depth'], depth, ns)
             bag.write(topics.COLOR_INFO, info, ns)
             if f.gt_pose is not None:
                 bag.write(topics.GROUND_TRUTH_POSE, matrix_to_pose_stamped(f.gt_pose, stamp, topics.MAP_FRAME), ns)

@@ -17,11 +17,10 @@ import cv2
 import numpy as np
 
 from .. import topics
-from ..conversions.camera_info import intrinsics_to_camera_info
-from ..conversions.image import depth_to_image, numpy_to_compressed, numpy_to_image
+from ..conversions.image import numpy_to_image
 from ..conversions.pose import matrix_to_pose_stamped, ns_to_stamp
 from ..datasets.frame import Frame
-from .bag_io import COMPRESSED_SUFFIX, BagWriter, image_stamps, read_bag_frames
+from .bag_io import COMPRESSED_SUFFIX, BagWriter, frame_messages, image_stamps, read_bag_frames
 
 CAMERA_INFO_LATE_S = 3.0
 GAP_S = 2.0
@@ -51,17 +50,8 @@ class FaultSpec:
 
 
 def _clean(f: Frame, stamp_ns: int, compressed: bool) -> Emit:
-    st = ns_to_stamp(stamp_ns)
-    fid = topics.CAMERA_OPTICAL_FRAME
-    if compressed:
-        color = numpy_to_compressed(f.rgb, 'jpeg', st, fid, 90)
-        depth = numpy_to_compressed(np.clip(np.rint(f.depth * 1000.0), 0, 65535).astype(np.uint16), stamp=st,
-                                    frame_id=fid)
-    else:
-        color, depth = numpy_to_image(f.rgb, 'rgb8', st, fid), depth_to_image(f.depth, '16UC1', st, fid)
-    cam = intrinsics_to_camera_info(f.intrinsics, frame_id=fid)
-    cam.header.stamp = st
-    return Emit(stamp_ns, color, depth, cam, f.gt_pose)
+    return Emit(stamp_ns, *frame_messages(f.rgb, f.depth, f.intrinsics, ns_to_stamp(stamp_ns), compressed=compressed),
+                f.gt_pose)
 
 
 @dataclass
