@@ -36,12 +36,12 @@ from loopy_msgs_py.conversions.pose import (matrices_to_path, matrix_to_odometry
                                            pose_array_to_corrections, pose_to_matrix, stamp_to_ns)
 from loopy_msgs_py.conversions.tracked_frame import TrackedFrameRecord, record_to_msg
 from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
-from loopy_msgs_py.output_files import WriteFailures, write_text
 from loopy_msgs_py.frames import (DEFAULT_BASE_TO_CAMERA, base_pose, camera_start_pose, extrinsic, twist,
                                   world_covariance_to_base)
 from loopy_msgs_py.graph_reset import offer_graph_reset
 from loopy_msgs_py.node_diagnostics import OK, WARN, NodeDiagnostics
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node, settle_parameters
+from loopy_msgs_py.output_files import WriteFailures, write_text
 from loopy_msgs_py.rgbd_input import RGBDInput
 from loopy_msgs_py.slam_config import load_preset
 

@@ -101,6 +101,7 @@ class BagWriter:
     def __exit__(self, *exc):
         self.close()
 
+
 def frame_messages(rgb: np.ndarray, depth_m: np.ndarray, intrinsics, stamp, frame_id: str = topics.CAMERA_OPTICAL_FRAME,
                    compressed: bool = False, color_format: str = 'jpeg', jpeg_quality: int = 90,
                    depth_encoding: str = '16UC1') -> tuple:

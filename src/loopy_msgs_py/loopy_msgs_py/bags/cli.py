@@ -6,12 +6,12 @@ import argparse
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
 import yaml
 
 from ..datasets import open_dataset
 from ..evaluation.trajectory_metrics import write_tum_trajectory
+from ..output_files import write_image
 from .bag_io import bag_topics, read_bag_frames, write_dataset_bag
 
 
@@ -49,8 +49,8 @@ def cmd_export(a) -> int:
     rgb_l, dep_l = [], []
     for f in frames:
         name = f'{f.stamp:.6f}.png'
-        cv2.imwrite(str(out / 'rgb' / name), f.rgb[..., ::-1])
-        cv2.imwrite(str(out / 'depth' / name), np.clip(np.rint(f.depth * 5000), 0, 65535).astype(np.uint16))
+        write_image(out / 'rgb' / name, f.rgb[..., ::-1])
+        write_image(out / 'depth' / name, np.clip(np.rint(f.depth * 5000), 0, 65535).astype(np.uint16))
         rgb_l.append(f'{f.stamp:.6f} rgb/{name}')
         dep_l.append(f'{f.stamp:.6f} depth/{name}')
     (out / 'rgb.txt').write_text('\n'.join(rgb_l) + '\n')

@@ -4,13 +4,12 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
-import open3d as o3d
 import yaml
 
 from ..camera_model import Intrinsics
 from ..evaluation.trajectory_metrics import write_tum_trajectory
+from ..output_files import write_image, write_triangle_mesh
 from .noise import kinect_depth_noise
 from .renderer import RoomRenderer
 from .room import build_room
@@ -51,8 +50,8 @@ def generate_sequence(out: str | Path, spec: SequenceSpec = SequenceSpec(), prog
         if spec.noise:
             depth = kinect_depth_noise(depth, cos_inc, rng)
         name = f'{stamp:.6f}.png'
-        cv2.imwrite(str(out / 'rgb' / name), rgb[..., ::-1])
-        cv2.imwrite(str(out / 'depth' / name), np.clip(np.rint(depth * 5000.0), 0, 65535).astype(np.uint16))
+        write_image(out / 'rgb' / name, rgb[..., ::-1])
+        write_image(out / 'depth' / name, np.clip(np.rint(depth * 5000.0), 0, 65535).astype(np.uint16))
         rgb_lines.append(f'{stamp:.6f} rgb/{name}')
         depth_lines.append(f'{stamp:.6f} depth/{name}')
         stamps.append(stamp)
@@ -65,5 +64,5 @@ def generate_sequence(out: str | Path, spec: SequenceSpec = SequenceSpec(), prog
     (out / 'intrinsics.yaml').write_text(yaml.safe_dump(intr.to_dict(), sort_keys=False))
     (out / 'scene.yaml').write_text(yaml.safe_dump({'generator': 'loopy_msgs_py.synthetic', **asdict(spec)},
                                                    sort_keys=False))
-    o3d.io.write_triangle_mesh(str(out / 'gt_mesh.ply'), room.gt_mesh())
+    write_triangle_mesh(out / 'gt_mesh.ply', room.gt_mesh())
     return out
