@@ -10,11 +10,13 @@ publishes the mesh (/loopy/mesh, visualization_msgs/Marker TRIANGLE_LIST, frame 
 Services (std_srvs/Trigger): ~/finalize (end of capture: feature fusion, refinement, renders, mesh; the
 response message is the JSON of its figures), ~/save_map (mesh.ply, map.ply, trajectory.txt and the model as
 safetensors to the ``save_dir`` parameter, default output_dir/mapper), ~/reset (drop every submap).
-On shutdown it saves what it holds the same way.
+On shutdown it saves what it holds the same way. After each mapping step it writes a checkpoint
+(``checkpoint_dir``, default save_dir/checkpoint; loopy_mapper.checkpoint) that a restarted mapper resumes from.
 """
 from __future__ import annotations
 
 import json
+import shutil
 import threading
 import time
 from pathlib import Path
@@ -44,6 +46,7 @@ from loopy_msgs_py.output_files import WriteFailures
 from loopy_msgs_py.rgbd_input import RGBDInput
 from loopy_msgs_py.slam_config import load_preset
 
+from .checkpoint import MapperCheckpoint
 from .mapping_session import MappingSession
 
 
@@ -65,6 +68,8 @@ class MapperNode(Node):
         cfg.device = device
         self.cfg = cfg
         self.session = MappingSession(cfg)
+        checkpoint_dir = d('checkpoint_dir', str(Path(self.save_dir) / 'checkpoint') if self.save_dir else '')
+        self.checkpoint = MapperCheckpoint(Path(checkpoint_dir)) if checkpoint_dir else None
         self.mesh = None
         self.images: dict[int, tuple] = {}        # stamp -> (rgb, depth, intrinsics), waiting for a pose
         self.poses: dict[int, TrackedFrameRecord] = {}     # stamp -> pose, submap and schedule
@@ -90,6 +95,21 @@ class MapperNode(Node):
         self.get_logger().info(f'mapping on {device}, preset {cfg.preset}: every {cfg.mapping.every} frames, '
                                f'{cfg.mapping.iters} iterations x {cfg.mapping.pixels} pixels, window '
                                f'{cfg.mapping.window}')
+        if self.checkpoint is not None and self.checkpoint.exists():
+            self._resume()
+
+    def _resume(self) -> None:
+        """A restarted mapper: the checkpoint of its last run, and that model published again (latched), so the
+        tracker has it at once."""
+        try:
+            n, stamp = self.checkpoint.restore(self.session)
+        except (OSError, ValueError, KeyError) as exc:
+            self.get_logger().error(f'checkpoint in {self.checkpoint.root} not readable ({exc!r}): starting empty')
+            self.session = MappingSession(self.cfg)
+            return
+        self.get_logger().info(f'resumed from the checkpoint in {self.checkpoint.root}: {n} submaps, '
+                               f'{self.session.mapped} frames mapped')
+        self._publish_model(stamp)
 
     def _health(self) -> tuple:
         """/diagnostics: WARN when frames pile up without a pose (the tracker is behind or gone)."""
@@ -153,6 +173,8 @@ class MapperNode(Node):
         if info is None:
             return
         self._publish_model(stamp)
+        if self.checkpoint is not None:
+            self.writes.attempt(f'the checkpoint to {self.checkpoint.root}', self.checkpoint.write, self.session, stamp)
         self.t_map += time.monotonic() - t0
         if self.session.mapped % 10 == 1:
             self.get_logger().info(f'frame {rec.schedule.index}: submap {info["submap"]}, {info["points"]} '
@@ -234,6 +256,9 @@ class MapperNode(Node):
             return 'refused: finalize is running (reset again once it is done)'
         n = len(self.session.submaps.submaps)
         self.session = MappingSession(self.cfg)
+        if self.checkpoint is not None:          # a restart after a reset must not bring the old map back
+            shutil.rmtree(self.checkpoint.root, ignore_errors=True)
+            self.checkpoint = MapperCheckpoint(self.checkpoint.root)
         self.images.clear()
         self.poses.clear()
         self.mesh = None

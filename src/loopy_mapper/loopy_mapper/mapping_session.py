@@ -20,6 +20,7 @@ from loopy_msgs_py.mapping_schedule import FrameSchedule
 from loopy_msgs_py.output_files import write_bytes, write_image, write_point_cloud, write_text, write_triangle_mesh
 from loopy_msgs_py.slam_config import SlamConfig
 
+from .checkpoint import submap_arrays
 from .decoders import make_decoders
 from .frame import prepare_frame
 from .finalize import StoredFrame, color_vertices, fuse_submaps, image_quality, mesh_from_depth, refine, render_views
@@ -167,13 +168,8 @@ class MappingSession:
                         safetensors_bytes({k: np.ascontiguousarray(v) for k, v in self.final.state().items()}))
         index = []
         for s in self.submaps.submaps:
-            state = s.cloud.state()
-            state.update(keyframe_T_wc=s.keyframe_T_wc.astype(np.float64), correction=s.correction.astype(np.float64),
-                         inherited=s.inherited.astype(np.int64),
-                         frame_stamps_ns=np.array([f[0] for f in s.frames], np.int64),
-                         frame_poses=np.array([f[1] for f in s.frames], np.float64).reshape(-1, 4, 4))
             name = f'submap_{s.id:03d}.safetensors'
-            write_bytes(out / name, safetensors_bytes({k: np.ascontiguousarray(v) for k, v in state.items()}))
+            write_bytes(out / name, safetensors_bytes(submap_arrays(s)))
             index.append({'id': s.id, 'file': name, 'points': len(s.cloud), 'keyframe_index': s.keyframe_index,
                           'keyframe_stamp': s.keyframe_stamp, 'frames': len(s.frames),
                           'local_keyframes': len(s.mapper.keyframes), 'windows': s.windows})

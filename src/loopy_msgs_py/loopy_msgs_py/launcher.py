@@ -27,7 +27,9 @@ GRAPH_NODES = [  # (package, executable, role)
     ('loopy_mapper', 'mapper_node', 'mapper'),
     ('loopy_loop_closer', 'loop_closer_node', 'loop closer'),
 ]
-RESPAWN = {'loop_closer_node'}     # nodes that rebuild their state on restart (from disk and latched topics)
+RESPAWN = {'tracker_node', 'mapper_node', 'loop_closer_node'}   # they resume from their checkpoints on restart
+# what a node resumes from: an earlier run's would come back into this one
+CHECKPOINTS = ('tracker/checkpoint', 'mapper/checkpoint', 'loop_closer')
 CAMERA_TOPICS = [topics.COLOR_IMAGE, topics.DEPTH_IMAGE, topics.COLOR_IMAGE + '/compressed',
                  topics.DEPTH_IMAGE + '/compressedDepth', topics.COLOR_INFO, topics.CLOCK]
 
@@ -112,6 +114,8 @@ def run(a) -> int:
         raise SystemExit(f'bag {bag} does not exist')
     for stale in ('output.mcap', 'trajectory.txt', 'map.ply', 'mesh.ply', 'metrics.json'):
         (out / stale).unlink(missing_ok=True)
+    for stale in CHECKPOINTS:
+        shutil.rmtree(out / stale, ignore_errors=True)
     log_dir = out / 'logs'
     log_dir.mkdir(exist_ok=True)
     domain = a.domain_id if a.domain_id is not None else int(os.environ.get('ROS_DOMAIN_ID', 0))
@@ -313,7 +317,7 @@ def main(argv=None) -> int:
                    help='also serve the live output to the Foxglove app on ws://127.0.0.1:PORT (default 8765)')
     r.add_argument('--no-finalize', action='store_true', help='skip fusion, refinement and the mesh at the end')
     r.add_argument('--finalize-timeout', type=float, default=1800.0, help='seconds the mapper may take to finalize')
-    r.add_argument('--max-respawns', type=int, default=3, help='restarts allowed for the loop closer')
+    r.add_argument('--max-respawns', type=int, default=3, help='restarts allowed per node (each resumes from its checkpoint)')
     r.add_argument('--settle', type=float, default=2.0,
                    help='seconds between stopping one node and the next, for their last messages to land')
     r.add_argument('--stop-timeout', type=float, default=900.0, help='seconds a node may take to save on exit')

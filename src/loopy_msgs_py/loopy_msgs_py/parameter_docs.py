@@ -27,6 +27,8 @@ DESCRIPTIONS = {
     'max_pending_frames': 'frames waiting for their pose before the oldest are dropped',
     'save_dir': 'where save_map and shutdown write (default output_dir/mapper)',
     'finalize_threads': 'torch threads during finalize',
+    'checkpoint_dir': 'tracker and mapper: the checkpoint they write as they go and resume from after a restart '
+                      '(default output_dir/tracker/checkpoint, save_dir/checkpoint; "" = none)',
     'state_dir': 'where the loop closer keeps its state to resume after a restart (default output_dir/loop_closer)',
     'vocabulary': 'bag-of-words vocabulary file (npz, or DBoW2 text such as ORBvoc.txt)',
 }

@@ -87,6 +87,24 @@ class ModelAlignment:
         self.model.integrate(self.input, 1000.0, self.depth_max, 8.0)
         self.frames += 1
 
+    def _set_input(self, rgb_u8: np.ndarray, depth_m: np.ndarray) -> None:
+        depth_mm = (np.where(np.isfinite(depth_m), depth_m, 0) * 1000).clip(0, 65535).astype(np.uint16)
+        self.last = (o3d.t.geometry.Image(o3c.Tensor(depth_mm)),
+                     o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb_u8))))
+        self.input.set_data_from_image('depth', self.last[0])
+        self.input.set_data_from_image('color', self.last[1])
+
+    def resume(self, recent: list[tuple], first_pose: np.ndarray) -> None:
+        """After a restart: the model rebuilt from the newest frames (rgb, depth, intrinsics, pose) at their
+        tracked poses, as a full model is rebuilt; the newest is pending, as it would be."""
+        self.anchor = np.linalg.inv(first_pose)
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+            for i, (rgb, depth, _, T) in enumerate(recent):
+                self._set_input(rgb, depth)
+                if i < len(recent) - 1:
+                    self._integrate(self.anchor @ T)
+        self.pending = bool(recent)
+
     def align(self, rgb_u8: np.ndarray, depth_m: np.ndarray, guess: np.ndarray, prev_pose: np.ndarray | None,
               min_fitness: float) -> np.ndarray | None:
         """The pose that aligns this frame to the model, from ``guess``; None when ICP fails (or no model)."""
@@ -99,11 +117,7 @@ class ModelAlignment:
             self.anchor = np.linalg.inv(prev_pose)
         if self.pending and prev_pose is not None:       # the input frame still holds the last frame
             self._integrate(self.anchor @ prev_pose)
-        depth_mm = (np.where(np.isfinite(depth_m), depth_m, 0) * 1000).clip(0, 65535).astype(np.uint16)
-        self.last = (o3d.t.geometry.Image(o3c.Tensor(depth_mm)),
-                     o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb_u8))))
-        self.input.set_data_from_image('depth', self.last[0])
-        self.input.set_data_from_image('color', self.last[1])
+        self._set_input(rgb_u8, depth_m)
         self.pending = True
         if self.frames == 0:
             return None
@@ -228,6 +242,19 @@ class MotionPrior:
         if self.mode == 'previous':
             return poses[-1]
         return constant_velocity(poses[-1], poses[-2] if len(poses) > 1 else None)
+
+    def resume(self, recent: list[tuple], first_pose: np.ndarray) -> None:
+        """A restarted tracker: the newest of ``recent`` (rgb, depth, intrinsics, pose) is the previous frame,
+        and the model is rebuilt from all of them (``first_pose``: the first frame's, the model's anchor)."""
+        if self.mode != 'odometry' or not recent:
+            return
+        rgb, depth, intr, _ = recent[-1]
+        self._K = self._intrinsic(intr)
+        self._prev_rgbd = self._rgbd(rgb, depth)
+        if self.method == 'model':
+            self._model = ModelAlignment(intr, self.model_voxel, self.model_depth_max, self.depth_min,
+                                         self.model_max_blocks)
+            self._model.resume(recent, first_pose)
 
     def rebase(self) -> None:
         """Forget the previous frame (after a drop or a relocalisation the motion to it is unknown)."""

@@ -85,6 +85,18 @@ class TrackingSession:
         self.schedule = MappingSchedule(cfg.mapping.every, cfg.mapping.keyframe_every)
         self.external_frames = 0        # frames whose prior motion came from another odometry source
 
+    def resume(self, frames: list[TrackedFrame], recent: list[tuple]) -> None:
+        """A restarted tracker's state: the frames its checkpoint kept (loopy_tracker.checkpoint), the schedule
+        replayed over them, and the motion prior rebuilt from ``recent`` (rgb, depth, intrinsics, T_local)."""
+        for f in frames:
+            self.schedule.step(f.index, f.new_submap)
+            if f.new_submap:
+                self.submap_id, self.keyframe_local = f.submap_id, f.T_local.copy()
+        self.frames = list(frames)
+        self.local_poses = [f.T_local for f in frames]
+        if frames:
+            self.prior.resume(recent, frames[0].T_local)
+
     def make_model(self, cloud_state: dict, decoder_arrays: dict, submap_id: int, stamp_ns: int) -> Model:
         """A received model, ready to track against (assign it to ``model``); ValueError when its parts do
         not fit this configuration's decoders."""

@@ -45,7 +45,9 @@ from loopy_msgs_py.output_files import WriteFailures, write_text
 from loopy_msgs_py.rgbd_input import RGBDInput
 from loopy_msgs_py.slam_config import load_preset
 
+from .checkpoint import TrackerCheckpoint
 from .external_odometry import ExternalOdometry
+from .motion_prior import ModelAlignment
 from .session import TrackingSession
 
 
@@ -72,6 +74,17 @@ class TrackerNode(Node):
         # lockstep: frame j is tracked against a model that includes every frame mapped before j - lag
         self.model_lag = cfg.tracking.lockstep_model_lag
         self.session = TrackingSession(cfg, camera_start_pose(self.T_base_cam))
+        checkpoint_dir = d('checkpoint_dir', str(Path(self.output_dir) / 'tracker' / 'checkpoint')
+                           if self.output_dir else '')
+        keep = ModelAlignment.REBUILD_FRAMES if cfg.tracking.odometry_method == 'model' else 1
+        self.checkpoint = TrackerCheckpoint(Path(checkpoint_dir), keep) if checkpoint_dir else None
+        self.writes = WriteFailures(lambda text: self.get_logger().error(text))
+        self.restored_stamps: set[int] = set()   # frames of the checkpoint: a replay sending them again is acked
+        # lockstep: models of frames up to this stamp are not awaited (the mapper that owed them is gone, or
+        # they were sent before this tracker subscribed); the newest model held stands in
+        self.waive_models_until = -1
+        self.mapper_gids: frozenset | None = None
+        self._mapper_checked = 0.0
         self.last_base: tuple[int, object] | None = None    # (stamp_ns, T_odom<-base) of the last frame
         self.queue: deque = deque()
         self.dropped = 0
@@ -86,8 +99,8 @@ class TrackerNode(Node):
         self.local_pub = self.create_publisher(PointCloud2, topics.relative(topics.TRACKED_FRAMES), topics.stream_qos())
         self.ack_pub = self.create_publisher(Header, d('ack_topic', topics.relative(topics.PLAYER_ACK)),
                                              topics.stream_qos())
-        self.create_subscription(PointCloud2, topics.relative(topics.ACTIVE_SUBMAP_MODEL), self._on_model_cloud,
-                                 latched)
+        self.model_sub = self.create_subscription(PointCloud2, topics.relative(topics.ACTIVE_SUBMAP_MODEL),
+                                                  self._on_model_cloud, latched)
         self.create_subscription(Float32MultiArray, topics.relative(topics.ACTIVE_SUBMAP_DECODERS),
                                  self._on_decoders, latched)
         self.create_subscription(PoseArray, topics.relative(topics.CORRECTIONS), self._on_corrections, latched)
@@ -109,6 +122,38 @@ class TrackerNode(Node):
         self.get_logger().info(f'tracking on {self.device}, preset {cfg.preset}, init {cfg.tracking.init}, '
                                f'{cfg.tracking.iters} iterations x {cfg.tracking.pixels} pixels, '
                                f'{"lockstep" if self.lockstep else "live"}')
+        if self.checkpoint is not None and self.checkpoint.exists():
+            self._resume()
+
+    def _resume(self) -> None:
+        """A restarted tracker: the trajectory, schedule and motion prior of its checkpoint."""
+        try:
+            frames, recent = self.checkpoint.load()
+            self.session.resume(frames, recent)
+        except (OSError, ValueError, KeyError) as exc:
+            self.get_logger().error(f'checkpoint in {self.checkpoint.root} not readable ({exc!r}): starting empty')
+            self.session = TrackingSession(self.cfg, self.session.start_pose)
+            return
+        if frames:
+            self.restored_stamps = {f.stamp_ns for f in frames}
+            self.waive_models_until = frames[-1].stamp_ns
+        self.get_logger().info(f'resumed from the checkpoint in {self.checkpoint.root}: {len(frames)} frames, '
+                               f'submap {self.session.submap_id}, motion prior rebuilt from {len(recent)} frames')
+
+    def _watch_mapper(self) -> None:
+        """Lockstep: when the mapper's model publisher changes (it died, or a restarted one appeared; a killed
+        process stays in discovery until its lease ends), models owed for the frames tracked so far will not
+        come."""
+        now = time.monotonic()
+        if now - self._mapper_checked < 0.2:
+            return
+        self._mapper_checked = now
+        gids = frozenset(bytes(i.endpoint_gid) for i in self.get_publishers_info_by_topic(self.model_sub.topic_name))
+        if self.mapper_gids is not None and gids != self.mapper_gids and self.session.frames:
+            self.waive_models_until = max(self.waive_models_until, self.session.frames[-1].stamp_ns)
+            self.get_logger().warning(f'the mapper changed ({len(self.mapper_gids)} -> {len(gids)} model '
+                                      'publishers): models owed for the frames tracked so far are not awaited')
+        self.mapper_gids = gids
 
     # --- input -------------------------------------------------------------------------------------------
     def _on_external_odometry(self, msg: Odometry) -> None:
@@ -135,6 +180,12 @@ class TrackerNode(Node):
         self.get_logger().info(f'initial pose: base at {np.round(T_map_base[:3, 3], 3).tolist()} in {self.map_frame}')
 
     def _on_frame(self, stamp_ns, rgb, depth, intr) -> None:
+        if stamp_ns in self.restored_stamps:     # tracked before a restart, sent again by a lockstep replay
+            self.restored_stamps.discard(stamp_ns)
+            self.get_logger().info(f'frame {stamp_ns} was tracked before the restart: acknowledged, not tracked again')
+            if self.lockstep:
+                self.ack_pub.publish(Header(stamp=ns_to_stamp(stamp_ns)))
+            return
         if not self.lockstep and self.queue:
             self.queue.clear()                # live: a newer frame supersedes an untracked one
             self.dropped += 1
@@ -298,6 +349,9 @@ class TrackerNode(Node):
         if need in self.models:
             self.session.model = self.models[need]
             return True
+        if need <= self.waive_models_until and self.models:
+            self.session.model = self.models[max(self.models)]
+            return True
         return False
 
     def run(self, spin_once) -> None:
@@ -306,6 +360,8 @@ class TrackerNode(Node):
             spin_once(0.005 if self.queue else 0.05)
             if not self.queue:
                 continue
+            if self.lockstep:
+                self._watch_mapper()
             if self.lockstep and not self._model_ready():
                 waited_since = waited_since or time.monotonic()
                 if time.monotonic() - waited_since < self.model_wait:
@@ -337,6 +393,8 @@ class TrackerNode(Node):
                 self.get_logger().warning('external odometry stale at this frame: RGB-D odometry prior instead',
                                           throttle_duration_sec=10.0)
         f = self.session.track(rgb, depth, intr, stamp_ns, motion)
+        if self.checkpoint is not None:
+            self.writes.attempt(f'the checkpoint to {self.checkpoint.root}', self.checkpoint.append, f, rgb, depth, intr)
         self.t_track += time.monotonic() - t0
         stamp = ns_to_stamp(stamp_ns)
         if f.new_submap:
@@ -368,8 +426,7 @@ class TrackerNode(Node):
                                f'odometry failures, {self.session.prior.model_failures} model alignment failures')
         if self.output_dir and frames:
             out = Path(self.output_dir) / 'tracker'
-            if WriteFailures(lambda text: self.get_logger().error(text)).attempt(
-                    f'the trajectory to {out}', self._write_outputs, out):
+            if self.writes.attempt(f'the trajectory to {out}', self._write_outputs, out):
                 self.get_logger().info(f'trajectory saved to {out / "trajectory.txt"}')
 
     def _write_outputs(self, out: Path) -> None:

@@ -70,7 +70,7 @@ class BagPlayer(Node):
         self.acked: set[int] = set()
         self.frame_stamps: dict[int, int] = {}     # bag time -> its image's header stamp
         if self.lockstep:
-            self.create_subscription(Header, p('ack_topic'), self._on_ack, topics.stream_qos())
+            self.ack_sub = self.create_subscription(Header, p('ack_topic'), self._on_ack, topics.stream_qos())
         self.wait_for = [(t.rsplit('=', 1)[0], int(t.rsplit('=', 1)[1])) for t in p('wait_for') if t]
         self.progress_every, self.summary_path = int(p('progress_every')), p('summary_path')
         self.wall_start = None
@@ -132,6 +132,39 @@ class BagPlayer(Node):
             return pub.get_subscription_count() if pub is not None else self.count_subscribers(topic)
         return all(count(t) >= n for t, n in self.wait_for)
 
+    def _image_readers(self) -> dict[bytes, tuple[str, str]]:
+        """Lockstep: the readers of the replayed topics (endpoint gid -> node name, namespace), from the graph."""
+        if not self.lockstep:
+            return {}
+        return {bytes(i.endpoint_gid): (i.node_name, i.node_namespace) for pub in self.publishers_.values()
+                for i in self.get_subscriptions_info_by_topic(pub.topic_name)}
+
+    def _await_ack(self, stamp: int, sent: tuple, spin_once) -> None:
+        """Lockstep: wait for the ack of ``stamp``. A tracker that restarted meanwhile (a new reader on the node
+        that acks) never got the frame: it goes out again once that reader is up (the readers that had it
+        drop the repeat)."""
+        msgs, readers = sent
+        deadline = time.monotonic() + self.ack_timeout
+        checked = time.monotonic()
+        while stamp not in self.acked and time.monotonic() < deadline:
+            spin_once(0.01)
+            if time.monotonic() - checked < 0.5:
+                continue
+            checked = time.monotonic()
+            ackers = {(i.node_name, i.node_namespace) for i in self.get_publishers_info_by_topic(self.ack_sub.topic_name)}
+            now = self._image_readers()
+            if any(gid not in readers and node in ackers for gid, node in now.items()):
+                until = time.monotonic() + 1.0       # its subscription is in the graph: let the writers match it
+                while time.monotonic() < until:
+                    spin_once(0.05)
+                self.get_logger().warning(f'the acknowledging node restarted: frame {stamp} sent again')
+                for out_topic, data in msgs:
+                    self.publishers_[out_topic].publish(data)
+                deadline = time.monotonic() + self.ack_timeout
+                readers = now
+        if stamp not in self.acked:
+            self.get_logger().warning(f'no ack for stamp {stamp} within {self.ack_timeout} s')
+
     def run(self, spin_once) -> None:
         """Publish every frame; ``spin_once`` services callbacks (acks) while waiting."""
         while self.wait_for and not self._subscribers_ready():
@@ -139,33 +172,28 @@ class BagPlayer(Node):
         self.get_logger().info('readers ready: publishing')
         self.wall_start = time.monotonic()
         wall0, bag0 = None, None           # the replay clock starts at the first frame read
-        prev_stamp = None
+        prev_stamp, prev_msgs = None, ([], {})
         for stamp, msgs in self._frames():
             if bag0 is None:
                 wall0, bag0 = time.monotonic(), stamp
             if self.lockstep and prev_stamp is not None:
-                deadline = time.monotonic() + self.ack_timeout
-                while prev_stamp not in self.acked and time.monotonic() < deadline:
-                    spin_once(0.01)
-                if prev_stamp not in self.acked:
-                    self.get_logger().warning(f'no ack for stamp {prev_stamp} within {self.ack_timeout} s')
+                self._await_ack(prev_stamp, prev_msgs, spin_once)
             elif self.rate > 0:
                 target = wall0 + (stamp - bag0) * 1e-9 / self.rate
                 while (delay := target - time.monotonic()) > 0:
                     spin_once(min(delay, 0.05))
             if self.clock_pub is not None:
                 self.clock_pub.publish(Clock(clock=ns_to_stamp(stamp)))
+            readers = self._image_readers()
             for out_topic, data in msgs:
                 self.publishers_[out_topic].publish(data)
             self.published_frames += 1
-            prev_stamp = self.frame_stamps.pop(stamp, stamp)
+            prev_stamp, prev_msgs = self.frame_stamps.pop(stamp, stamp), (msgs, readers)
             if self.progress_every and self.published_frames % self.progress_every == 0:
                 self.get_logger().info(f'frame {self.published_frames}/{self.n_frames}')
             spin_once(0.0)
         if self.lockstep and prev_stamp is not None:
-            deadline = time.monotonic() + self.ack_timeout
-            while prev_stamp not in self.acked and time.monotonic() < deadline:
-                spin_once(0.01)
+            self._await_ack(prev_stamp, prev_msgs, spin_once)
         self.get_logger().info(f'finished: {self.published_frames} frames published')
         self.done = True
 
