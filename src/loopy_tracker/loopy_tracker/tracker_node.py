@@ -16,6 +16,7 @@ the last mapped frame, and acknowledges each frame on ``ack_topic`` so the playe
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from collections import deque
 from pathlib import Path
@@ -80,9 +81,11 @@ class TrackerNode(Node):
         self.checkpoint = TrackerCheckpoint(Path(checkpoint_dir), keep) if checkpoint_dir else None
         self.writes = WriteFailures(lambda text: self.get_logger().error(text))
         self.restored_stamps: set[int] = set()   # frames of the checkpoint: a replay sending them again is acked
-        # lockstep: models of frames up to this stamp are not awaited (the mapper that owed them is gone, or
-        # they were sent before this tracker subscribed); the newest model held stands in
-        self.waive_models_until = -1
+        # lockstep, after a restart of the mapper or of this tracker: no model is awaited until one comes for a
+        # frame tracked after ``resync_after`` (proof that the mapper hears this tracker), then none for the
+        # frames tracked until then (``waive_until``: the mapper may have missed them); the newest held stands in
+        self.resync_after: int | None = None
+        self.waive_until = -1
         self.mapper_gids: frozenset | None = None
         self._mapper_checked = 0.0
         self.last_base: tuple[int, object] | None = None    # (stamp_ns, T_odom<-base) of the last frame
@@ -136,24 +139,24 @@ class TrackerNode(Node):
             return
         if frames:
             self.restored_stamps = {f.stamp_ns for f in frames}
-            self.waive_models_until = frames[-1].stamp_ns
+            self.resync_after = frames[-1].stamp_ns
         self.get_logger().info(f'resumed from the checkpoint in {self.checkpoint.root}: {len(frames)} frames, '
                                f'submap {self.session.submap_id}, motion prior rebuilt from {len(recent)} frames')
 
     def _watch_mapper(self) -> None:
-        """Lockstep: when the mapper's model publisher changes (it died, or a restarted one appeared; a killed
-        process stays in discovery until its lease ends), models owed for the frames tracked so far will not
-        come."""
+        """Lockstep: when the mapper is gone, or a new one appeared (a restart: a killed process stays in
+        discovery until its lease ends), the models owed for the frames tracked so far may not come."""
         now = time.monotonic()
         if now - self._mapper_checked < 0.2:
             return
         self._mapper_checked = now
         gids = frozenset(bytes(i.endpoint_gid) for i in self.get_publishers_info_by_topic(self.model_sub.topic_name))
-        if self.mapper_gids is not None and gids != self.mapper_gids and self.session.frames:
-            self.waive_models_until = max(self.waive_models_until, self.session.frames[-1].stamp_ns)
-            self.get_logger().warning(f'the mapper changed ({len(self.mapper_gids)} -> {len(gids)} model '
-                                      'publishers): models owed for the frames tracked so far are not awaited')
-        self.mapper_gids = gids
+        before, self.mapper_gids = self.mapper_gids, gids
+        if not before or not self.session.frames or not (gids - before or not gids):
+            return                      # the first mapper seen is no restart
+        self.resync_after = self.session.frames[-1].stamp_ns
+        self.get_logger().warning(f'{"a new mapper appeared" if gids - before else "the mapper is gone"}: no model '
+                                  'is awaited until it maps a frame tracked from now on')
 
     # --- input -------------------------------------------------------------------------------------------
     def _on_external_odometry(self, msg: Odometry) -> None:
@@ -240,6 +243,10 @@ class TrackerNode(Node):
             self.get_logger().error(f'active submap model ({frame_id}) not usable: {exc}')
             return
         self.models[stamp] = model
+        if self.resync_after is not None and stamp > self.resync_after and self.session.frames:
+            self.resync_after, self.waive_until = None, self.session.frames[-1].stamp_ns
+            self.get_logger().info('the mapper maps this tracker\'s frames again: models are awaited from the next '
+                                   'mapped frame on')
         while len(self.models) > 8:
             del self.models[min(self.models)]
         if not self.lockstep:
@@ -260,6 +267,10 @@ class TrackerNode(Node):
         queued frame or correction of the old graph."""
         n = len(self.session.frames)
         self.session = TrackingSession(self.cfg, self.session.start_pose)
+        if self.checkpoint is not None:          # a restart after a reset must not bring the old path back
+            shutil.rmtree(self.checkpoint.root, ignore_errors=True)
+        self.restored_stamps.clear()
+        self.resync_after, self.waive_until = None, -1
         self.queue.clear()
         self.models.clear()
         self.pending_cloud.clear()
@@ -349,7 +360,7 @@ class TrackerNode(Node):
         if need in self.models:
             self.session.model = self.models[need]
             return True
-        if need <= self.waive_models_until and self.models:
+        if self.models and (self.resync_after is not None or need <= self.waive_until):
             self.session.model = self.models[max(self.models)]
             return True
         return False

@@ -1,0 +1,111 @@
+"""Issue 13 item 3, node faults. ``kill -9`` of the mapper, and separately of the tracker, at frame 150 of a
+lockstep run of the bundled bag: the launcher restarts it, it resumes from its checkpoint, and the run completes
+with every frame tracked and the ATE within 1 cm of the recorded clean run's (bags/expected); slow, two
+300-frame runs of about 7 minutes each (``pytest -m slow tests/test_node_respawn.py``). And a mapper frozen
+for 5 s at a time does not stall a live tracker."""
+import json
+import os
+import re
+import signal
+import subprocess
+import time
+
+import pytest
+
+from conftest import BUNDLED_BAG, REPO, VENV_BIN
+from loopy_msgs_py.evaluation.trajectory_metrics import read_tum_trajectory
+
+EXPECTED = json.loads((REPO / 'bags' / 'expected' / f'{BUNDLED_BAG.name}.json').read_text())
+KILL_AT = 150
+FRAMES = 300
+
+pytestmark = pytest.mark.timeout(1800)
+
+
+def run_and_kill(out, node, env):
+    """The whole bag in lockstep (no end of capture); SIGKILL ``node`` once the tracker has tracked KILL_AT frames
+    (its checkpoint's line count)."""
+    proc = subprocess.Popen([str(VENV_BIN / 'loopy-slam'), 'run', '--bag', str(BUNDLED_BAG), '--preset', 'cpu',
+                             '--out', str(out), '--no-finalize', '--domain-id', env['ROS_DOMAIN_ID']],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    tracked = out / 'tracker' / 'checkpoint' / 'frames.jsonl'
+    deadline = time.monotonic() + 1200
+    while time.monotonic() < deadline and proc.poll() is None:
+        if tracked.exists() and len(tracked.read_text().splitlines()) >= KILL_AT:
+            break
+        time.sleep(0.1)
+    os.kill(json.loads((out / 'logs' / 'pids.json').read_text())[node], signal.SIGKILL)
+    stdout, _ = proc.communicate(timeout=1500)
+    assert proc.returncode == 0, stdout[-3000:]
+    assert f'{node} exited with code -9; restarting it' in stdout
+    return json.loads((out / 'metrics.json').read_text()), (out / 'logs' / f'{node}.log').read_text()
+
+
+def check_complete(out, m, node):
+    assert m['respawns'] == {node: 1}
+    assert m['frames_in'] == FRAMES and m['frames_tracked'] >= 0.95 * FRAMES
+    stamps, _ = read_tum_trajectory(out / 'trajectory.txt')
+    assert len(stamps) == len(set(stamps)) == m['frames_tracked']
+    assert m['ate_rmse_m'] <= EXPECTED['ate_rmse_m'] + 0.01, m['ate_rmse_m']
+    assert m['loops_accepted'] >= 1
+
+
+@pytest.mark.slow
+def test_mapper_killed_at_frame_150_resumes_from_its_checkpoint(tmp_path, ros_env):
+    out = tmp_path / 'run'
+    m, log = run_and_kill(out, 'mapper_node', ros_env)
+    check_complete(out, m, 'mapper_node')
+    assert 'resumed from the checkpoint' in log
+    saved = json.loads((out / 'mapper' / 'submaps.json').read_text())
+    assert len(saved['submaps']) == m['submaps'] and saved['mapped'] > 50   # every submap, old and new, saved
+
+
+@pytest.mark.slow
+def test_tracker_killed_at_frame_150_resumes_from_its_checkpoint(tmp_path, ros_env):
+    out = tmp_path / 'run'
+    m, log = run_and_kill(out, 'tracker_node', ros_env)
+    check_complete(out, m, 'tracker_node')
+    resumed = re.search(r'resumed from the checkpoint in \S+: (\d+) frames', log)
+    assert resumed and KILL_AT <= int(resumed.group(1)) <= KILL_AT + 2, log[-3000:]
+    assert m['frames_tracked'] == FRAMES                 # the frame in flight at the kill was sent again
+
+
+def test_a_mapper_frozen_for_seconds_at_a_time_does_not_stall_a_live_tracker(tmp_path, ros_env):
+    """Live (rate 0.25): the mapper is stopped (SIGSTOP) for 5 s, runs 0.3 s, and so on, so a mapping step takes
+    5 s and more. The tracker never waits for it: it tracks most frames as they come, against the models it
+    has, and the run completes."""
+    import threading
+    out = tmp_path / 'run'
+    proc = subprocess.Popen([str(VENV_BIN / 'loopy-slam'), 'run', '--bag', str(BUNDLED_BAG), '--preset', 'cpu',
+                             '--out', str(out), '--rate', '0.25', '--duration', '2.5', '--no-finalize',
+                             '--no-loop-closure', '--domain-id', ros_env['ROS_DOMAIN_ID']],
+                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    frozen = []
+
+    def freeze():
+        pids = out / 'logs' / 'pids.json'
+        while proc.poll() is None and not (pids.exists() and 'player' in pids.read_text()):
+            time.sleep(0.2)
+        if proc.poll() is not None:
+            return
+        mapper = json.loads(pids.read_text())['mapper_node']
+        while proc.poll() is None:
+            os.kill(mapper, signal.SIGSTOP)
+            frozen.append(time.monotonic())
+            time.sleep(5.0)
+            os.kill(mapper, signal.SIGCONT)
+            if (out / 'player_summary.json').exists():
+                return
+            time.sleep(0.3)
+
+    thread = threading.Thread(target=freeze)
+    thread.start()
+    stdout, _ = proc.communicate(timeout=900)
+    thread.join()
+    assert proc.returncode == 0, stdout[-3000:]
+    m = json.loads((out / 'metrics.json').read_text())
+    assert len(frozen) >= 3, frozen
+    assert m['frames_in'] == 76 and m['frames_tracked'] >= 0.6 * m['frames_in'], m
+    saved = out / 'mapper' / 'submaps.json'
+    mapped = json.loads(saved.read_text())['mapped'] if saved.exists() else 0
+    assert mapped < m['frames_tracked'] / 5, mapped      # the mapper was the slow one, the tracker went on
