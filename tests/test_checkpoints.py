@@ -39,11 +39,18 @@ def test_a_tracker_restored_from_its_checkpoint_tracks_on_as_the_killed_one(fram
     b.resume(kept, recent)
     assert [f.stamp_ns for f in b.frames] == [f.stamp_ns for f in a.frames] and len(recent) == 7
     assert b.submap_id == a.submap_id and np.allclose(b.keyframe_local, a.keyframe_local)
+    # the model TSDF holds the same frames at the same poses (integration is per voxel, so it repeats exactly)
+    ma, mb = a.prior._model, b.prior._model
+    assert mb.frames == ma.frames == 6 and mb.pending and np.allclose(mb.anchor, ma.anchor)
+    assert mb.model.voxel_grid.hashmap().size() == ma.model.voxel_grid.hashmap().size()
+    assert len(mb.model.voxel_grid.extract_point_cloud().point.positions) == \
+        len(ma.model.voxel_grid.extract_point_cloud().point.positions)
     for f in fr[7:]:
         ta = a.track(f.rgb, f.depth, f.intrinsics, int(f.stamp * 1e9))
         tb = b.track(f.rgb, f.depth, f.intrinsics, int(f.stamp * 1e9))
         assert ta.schedule == tb.schedule and ta.submap_id == tb.submap_id
-        assert np.linalg.norm(ta.T_local[:3, 3] - tb.T_local[:3, 3]) < 5e-4, f.stamp
+        # Open3D's parallel sums (2 threads) make the poses differ from run to run by up to 1.6 mm here
+        assert np.linalg.norm(ta.T_local[:3, 3] - tb.T_local[:3, 3]) < 5e-3, f.stamp
     # only the newest `keep` frames keep their images
     small = TrackerCheckpoint(tmp_path / 'small', keep=2)
     for tf, f in zip(a.frames[:5], fr):

@@ -71,24 +71,25 @@ def test_tracker_killed_at_frame_150_resumes_from_its_checkpoint(tmp_path, ros_e
 
 
 def test_a_mapper_frozen_for_seconds_at_a_time_does_not_stall_a_live_tracker(tmp_path, ros_env):
-    """Live (rate 0.25): the mapper is stopped (SIGSTOP) for 5 s, runs 0.3 s, and so on, so a mapping step takes
-    5 s and more. The tracker never waits for it: it tracks most frames as they come, against the models it
-    has, and the run completes."""
+    """Live at rate 0.05 (a frame every 0.67 s, slower than the tracker's 0.2 to 0.5 s): from the first frame on,
+    the mapper is stopped (SIGSTOP) for 5 s, runs 0.3 s, and so on, so a mapping step takes 5 s and more. The
+    tracker never waits for it: it tracks most frames as they come, against the models it has (a tracker that
+    waited for each model would track about one frame per freeze)."""
     import threading
     out = tmp_path / 'run'
     proc = subprocess.Popen([str(VENV_BIN / 'loopy-slam'), 'run', '--bag', str(BUNDLED_BAG), '--preset', 'cpu',
-                             '--out', str(out), '--rate', '0.25', '--duration', '2.5', '--no-finalize',
+                             '--out', str(out), '--rate', '0.05', '--duration', '1.5', '--no-finalize',
                              '--no-loop-closure', '--domain-id', ros_env['ROS_DOMAIN_ID']],
                             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     frozen = []
 
-    def freeze():
-        pids = out / 'logs' / 'pids.json'
-        while proc.poll() is None and not (pids.exists() and 'player' in pids.read_text()):
+    def freeze():                  # from the first frame on (a frozen mapper would hold up the start's discovery)
+        player = out / 'logs' / 'player.log'
+        while proc.poll() is None and not (player.exists() and 'readers ready' in player.read_text()):
             time.sleep(0.2)
         if proc.poll() is not None:
             return
-        mapper = json.loads(pids.read_text())['mapper_node']
+        mapper = json.loads((out / 'logs' / 'pids.json').read_text())['mapper_node']
         while proc.poll() is None:
             os.kill(mapper, signal.SIGSTOP)
             frozen.append(time.monotonic())
@@ -105,7 +106,7 @@ def test_a_mapper_frozen_for_seconds_at_a_time_does_not_stall_a_live_tracker(tmp
     assert proc.returncode == 0, stdout[-3000:]
     m = json.loads((out / 'metrics.json').read_text())
     assert len(frozen) >= 3, frozen
-    assert m['frames_in'] == 76 and m['frames_tracked'] >= 0.6 * m['frames_in'], m
+    assert m['frames_in'] == 46 and m['frames_tracked'] >= 0.8 * m['frames_in'], m
     saved = out / 'mapper' / 'submaps.json'
     mapped = json.loads(saved.read_text())['mapped'] if saved.exists() else 0
     assert mapped < m['frames_tracked'] / 5, mapped      # the mapper was the slow one, the tracker went on
