@@ -74,6 +74,7 @@ class MapperNode(Node):
         self.images: dict[int, tuple] = {}        # stamp -> (rgb, depth, intrinsics), waiting for a pose
         self.poses: dict[int, TrackedFrameRecord] = {}     # stamp -> pose, submap and schedule
         self.t_map = 0.0
+        self.resumed_at = -1                  # stamp of the checkpoint's last mapped frame (a restarted mapper)
         self.pending_corrections: dict | None = None
         self.finalizing: threading.Thread | None = None
         latched = topics.latched_qos()
@@ -109,6 +110,7 @@ class MapperNode(Node):
             return
         self.get_logger().info(f'resumed from the checkpoint in {self.checkpoint.root}: {n} submaps, '
                                f'{self.session.mapped} frames mapped')
+        self.resumed_at = stamp
         self._publish_model(stamp)
 
     def _health(self) -> tuple:
@@ -131,7 +133,8 @@ class MapperNode(Node):
     def _on_pose(self, msg: PointCloud2) -> None:
         try:
             rec = msg_to_record(msg)
-            self.poses[rec.stamp_ns] = rec
+            if rec.stamp_ns > self.resumed_at:   # a restart hears the whole stream again (transient local)
+                self.poses[rec.stamp_ns] = rec
         except ValueError as exc:
             self.get_logger().error(f'tracked frame rejected ({msg.header.frame_id!r}): {exc}')
 
@@ -259,6 +262,7 @@ class MapperNode(Node):
         if self.checkpoint is not None:          # a restart after a reset must not bring the old map back
             shutil.rmtree(self.checkpoint.root, ignore_errors=True)
             self.checkpoint = MapperCheckpoint(self.checkpoint.root)
+        self.resumed_at = -1
         self.images.clear()
         self.poses.clear()
         self.mesh = None
