@@ -1,8 +1,8 @@
 """Issue 13 item 3, node faults. ``kill -9`` of the mapper, and separately of the tracker, at frame 150 of a
 lockstep run of the bundled bag: the launcher restarts it, it resumes from its checkpoint, and the run completes
 with every frame tracked and the ATE within 1 cm of the recorded clean run's (bags/expected); slow, two
-300-frame runs of about 7 minutes each (``pytest -m slow tests/test_node_respawn.py``). And a mapper frozen
-for 5 s at a time does not stall a live tracker."""
+300-frame runs of about 7 minutes each. And a mapper frozen for 5 s at a time does not stall a live tracker
+(about 50 s). All slow: ``pytest -m slow tests/test_node_respawn.py``."""
 import json
 import os
 import re
@@ -70,6 +70,7 @@ def test_tracker_killed_at_frame_150_resumes_from_its_checkpoint(tmp_path, ros_e
     assert m['frames_tracked'] == FRAMES                 # the frame in flight at the kill was sent again
 
 
+@pytest.mark.slow
 def test_a_mapper_frozen_for_seconds_at_a_time_does_not_stall_a_live_tracker(tmp_path, ros_env):
     """Live at rate 0.05 (a frame every 0.67 s, slower than the tracker's 0.2 to 0.5 s): from the first frame on,
     the mapper is stopped (SIGSTOP) for 5 s, runs 0.3 s, and so on, so a mapping step takes 5 s and more. The
