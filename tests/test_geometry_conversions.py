@@ -173,6 +173,13 @@ def test_tracked_frame_record_carries_pose_submap_and_schedule():
     back = tf.msg_to_record(msg)
     assert (back.stamp_ns, back.submap_id, back.schedule) == (rec.stamp_ns, 12, FrameSchedule(41, False, True, True))
     np.testing.assert_allclose(back.T_local, rec.T_local, atol=1e-12)
+    assert not back.chain_start
+    chain = tf.msg_to_record(tf.record_to_msg(tf.TrackedFrameRecord(5, 3, np.eye(4), FrameSchedule(7, True, True, False),
+                                                                     chain_start=True)))
+    assert chain.chain_start and chain.schedule.new_submap
+    older = pc.cloud_to_structured(msg)       # a record written before chain_start existed still reads
+    older = pc.structured_to_cloud(older[[n for n in older.dtype.names if n != 'chain_start']], 'submap_12')
+    assert not tf.msg_to_record(older).chain_start
     for frame in ('map', 'submap_x', 'submap_'):
         msg.header.frame_id = frame
         with pytest.raises(ValueError, match='submap_<id>'):

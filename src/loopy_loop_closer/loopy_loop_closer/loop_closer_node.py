@@ -60,7 +60,7 @@ class LoopCloserNode(Node):
         self._session_args = (cfg, vocabulary, Path(state_dir) if state_dir else None, self.writes)
         self.session = LoopCloserSession(*self._session_args)
         self.images: dict[int, tuple] = {}
-        self.poses: dict[int, tuple[int, np.ndarray]] = {}
+        self.poses: dict[int, tuple[int, np.ndarray, bool]] = {}
         latched = topics.latched_qos()
         self.corr_pub = self.create_publisher(PoseArray, topics.relative(topics.CORRECTIONS), latched)
         self.marker_pub = self.create_publisher(MarkerArray, topics.relative(topics.LOOP_MARKERS), latched)
@@ -87,7 +87,7 @@ class LoopCloserNode(Node):
     def _on_pose(self, msg: PointCloud2) -> None:
         try:
             rec = msg_to_record(msg)
-            self.poses[rec.stamp_ns] = (rec.submap_id, rec.T_local)
+            self.poses[rec.stamp_ns] = (rec.submap_id, rec.T_local, rec.chain_start)
         except ValueError as exc:
             self.get_logger().error(f'tracked frame rejected ({msg.header.frame_id!r}): {exc}')
             return
@@ -96,9 +96,9 @@ class LoopCloserNode(Node):
     def _drain(self) -> None:
         for stamp in sorted(set(self.images) & set(self.poses)):
             rgb, depth, intr = self.images.pop(stamp)
-            sid, T = self.poses.pop(stamp)
+            sid, T, chain_start = self.poses.pop(stamp)
             before = self.session.active
-            self.session.add_frame(sid, T, rgb, depth, intr)
+            self.session.add_frame(sid, T, rgb, depth, intr, chain_start)
             if before is not None and self.session.active != before:
                 self.get_logger().info(f'submap {before} complete: {self.session.status()["pending_registrations"]} '
                                        'registrations queued')

@@ -40,6 +40,7 @@ class SubmapRecord:
     surface: SubmapSurface | None
     cloud: o3d.geometry.PointCloud | None = None   # extracted when complete
     features: Surface | None = None                # FPFH etc., made by the first registration that needs them
+    chain_start: bool = False                      # a new chain: no odometry edge to its predecessor
 
 
 @dataclass
@@ -75,7 +76,9 @@ class LoopCloserSession:
 
     # --- frames ------------------------------------------------------------------------------------------
     def add_frame(self, submap_id: int, T_local: np.ndarray, rgb: np.ndarray, depth: np.ndarray,
-                  intr: Intrinsics) -> None:
+                  intr: Intrinsics, chain_start: bool = False) -> None:
+        """``chain_start``: the frame starts a new submap chain (tracking was lost and did not relocalize), so
+        its submap has no odometry edge to the one before, only the weak chaining of the pose graph."""
         if submap_id in self.submaps and self.submaps[submap_id].surface is None:
             return                                  # restored from disk as complete
         if self.active is None or submap_id > self.active:
@@ -83,7 +86,8 @@ class LoopCloserSession:
                 self.complete(self.active)
             self.active = submap_id
             self.submaps[submap_id] = SubmapRecord(submap_id, T_local.copy(),
-                                                   SubmapSurface(self.cfg.voxel_size, self.cfg.truncation))
+                                                   SubmapSurface(self.cfg.voxel_size, self.cfg.truncation),
+                                                   chain_start=chain_start)
             self.places.add_keyframe(submap_id, rgb)
         elif submap_id < self.active:
             return                                  # a late frame of a completed submap
@@ -100,7 +104,7 @@ class LoopCloserSession:
         rec.surface = None                          # the TSDF is no longer needed
         self.writes.attempt(f'the loop-closure state in {self.state_dir}', self._save_submap, rec)
         prev = self.submaps.get(sid - 1)
-        if prev is not None and prev.cloud is not None:
+        if prev is not None and prev.cloud is not None and not rec.chain_start:
             self.pending.append(self.pool.submit(self._register, sid, sid - 1, 'odometry'))
         for cand in self.places.query(sid):
             if (sid, cand.match) in self.loop_pairs or self.submaps.get(cand.match) is None:
@@ -159,13 +163,26 @@ class LoopCloserSession:
         self.dirty = False
         return self.optimize()
 
+    def chain(self, sid: int) -> int:
+        """Which submap chain ``sid`` belongs to (0 until tracking once failed to relocalize)."""
+        return sum(1 for k, rec in list(self.submaps.items()) if rec.chain_start and k <= sid)
+
     def rotation_disagreement(self, source: int, target: int, T_st: np.ndarray) -> float:
-        """Degrees between a registered T_st and the one the current corrections predict, C_t^-1 C_s."""
+        """Degrees between a registered T_st and the one the current corrections predict, C_t^-1 C_s; 0 across
+        two chains no loop has joined yet (nothing predicts their relative pose)."""
+        if self.chain(source) != self.chain(target) and not self._joined(source, target):
+            return 0.0
         eye = np.eye(4)
         corrections = self.corrections                 # one read: the main thread may swap it meanwhile
         predicted = np.linalg.inv(corrections.get(target, eye)) @ corrections.get(source, eye)
         R = predicted[:3, :3].T @ T_st[:3, :3]
         return rotation_angle_deg(R)
+
+    def _joined(self, a: int, b: int) -> bool:
+        """An accepted loop links the chains of submaps ``a`` and ``b``."""
+        chains = {self.chain(a), self.chain(b)}
+        accepted = self.result.accepted if self.result is not None else []
+        return any({self.chain(c.source), self.chain(c.target)} == chains for c in accepted)
 
     def optimize(self) -> dict[int, np.ndarray]:
         loops = self.graph.loops
@@ -213,7 +230,7 @@ class LoopCloserSession:
         entry = self.places.entries[rec.id]
         words = np.array(list(entry.bow.keys()), np.int64)
         np.savez(d / 'keyframe.npz', keyframe_T=rec.keyframe_T, s_min=entry.s_min, words=words,
-                 values=np.array([entry.bow[int(w)] for w in words], np.float64))
+                 values=np.array([entry.bow[int(w)] for w in words], np.float64), chain_start=rec.chain_start)
 
     def _save_constraint(self, kind: str, c: Constraint) -> None:
         if self.state_dir is None:
@@ -242,7 +259,9 @@ class LoopCloserSession:
                 bow = {int(w): float(v) for w, v in zip(z['words'], z['values'])}
                 self.places.entries[sid] = PlaceEntry(sid, bow, float(z['s_min']))
                 T = z['keyframe_T']
-            self.submaps[sid] = SubmapRecord(sid, T, None, o3d.io.read_point_cloud(str(d / 'surface.ply')))
+                chain_start = bool(z['chain_start']) if 'chain_start' in z.files else False
+            self.submaps[sid] = SubmapRecord(sid, T, None, o3d.io.read_point_cloud(str(d / 'surface.ply')),
+                                             chain_start=chain_start)
         for f in sorted(self.state_dir.glob('*_*_*.npz')):
             kind = f.name.split('_')[0]
             with np.load(f, allow_pickle=False) as z:

@@ -288,8 +288,10 @@ def collect_metrics(out: Path, wall_s: float, ran: list[str], missing: list[str]
     if stats.exists():        # frames_fallback, track_iters_mean, track_s_mean, tracking_mode
         m.update(json.loads(stats.read_text()))
     m['fps'] = round(m['frames_tracked'] / wall_s, 3) if wall_s > 0 else 0.0
-    # live mode keeps the newest frame only; rejected frames are counted apart (frames_rejected_by_reason)
-    m['frames_dropped'] = max(m['frames_in'] - m['frames_tracked'] - m.get('frames_rejected', 0), 0)
+    # live mode keeps the newest frame only; rejected frames are counted apart (frames_rejected_by_reason), and so
+    # are frames tracking lost (frames_lost: no pose, relocalization tried)
+    m['frames_dropped'] = max(m['frames_in'] - m['frames_tracked'] - m.get('frames_rejected', 0)
+                              - m.get('frames_lost', 0), 0)
     return m
 
 

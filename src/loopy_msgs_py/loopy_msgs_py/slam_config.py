@@ -97,6 +97,16 @@ class TrackingConfig:
                                  lo=0.0, hi=1e6)
     stop_rotation: float = tunable(2e-4, 'rad: stop when an update rotates less than this ...', lo=0.0, hi=1.0)
     stop_translation: float = tunable(2e-4, 'm: ... and moves less than this', lo=0.0, hi=1.0)
+    relocalization: bool = tunable(True, 'after tracking loss, register each frame against the keyframes (ORB + '
+                                   'PnP) and resume in the same map', 'relocalization')
+    reloc_keyframe_every: int = tunable(5, 'every Nth tracked frame joins the relocalization keyframes', lo=1,
+                                        hi=100_000)
+    reloc_min_inliers: int = tunable(30, 'PnP inliers a relocalization needs', 'relocalization_min_inliers',
+                                     lo=6, hi=100_000)
+    new_chain_after: int = tunable(15, 'lost frames with depth after which a new submap chain starts (a later '
+                                   'loop closure joins it)', 'relocalization_frames', lo=1, hi=100_000)
+    min_depth_fraction: float = tunable(0.1, 'a frame with less of its pixels in depth range is lost',
+                                        lo=0.0, hi=1.0)
     lockstep_model_lag: int = tunable(0, 'frames: lockstep tracks frame j against the model of the last frame '
                                       'mapped before j - lag', 'lockstep_model_lag', lo=0, hi=1000)
 

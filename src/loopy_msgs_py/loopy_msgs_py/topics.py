@@ -15,6 +15,7 @@ POSE = '/loopy/pose'
 ODOMETRY = '/loopy/odometry'
 PATH = '/loopy/path'
 KEYFRAMES = '/loopy/keyframes'
+TRACKING_STATUS = '/loopy/tracking_status'   # per frame, the image stamp: tracking, relocalized, new_chain or lost
 TRACKED_FRAMES = '/loopy/tracked_frames'     # graph-internal: each frame's pose in its submap's frame
 ACTIVE_SUBMAP_MODEL = '/loopy/active_submap/model'
 ACTIVE_SUBMAP_DECODERS = '/loopy/active_submap/decoders'

@@ -153,6 +153,7 @@ class MotionPrior:
         self._K = None
         self.odometry_failures = 0
         self.information = None   # the last legacy odometry's 6x6 information (rotation, translation; prev camera)
+        self.measured = True      # the last guess came from a measured motion (odometry or the model), not a fallback
         # the solver settings, made once (they are the same for every frame pair)
         self._legacy_option = o3d.pipelines.odometry.OdometryOption(
             iteration_number_per_pyramid_level=o3d.utility.IntVector(list(self.iterations)),
@@ -212,6 +213,7 @@ class MotionPrior:
         (external_odometry), used in place of the frame-to-frame RGB-D odometry (the model alignment still
         refines it)."""
         self.information = None
+        self.measured = self.mode != 'odometry'     # without odometry there is nothing to judge the guess by
         if self.mode == 'odometry':
             cur = self._rgbd(rgb_u8, depth_m)
             if self._K is None:
@@ -224,6 +226,7 @@ class MotionPrior:
                 self.odometry_failures += 1
             self._prev_rgbd = cur
             guess = self._fallback(poses) if T_rel is None else poses[-1] @ T_rel
+            self.measured = T_rel is not None
             if self.method != 'model':
                 return guess
             if self._model is None:
@@ -232,6 +235,7 @@ class MotionPrior:
             aligned = self._model.align(rgb_u8, depth_m, guess, poses[-1] if poses else None, self.min_fitness)
             if aligned is None and poses:
                 self.model_failures += 1
+            self.measured = self.measured or aligned is not None
             return guess if aligned is None else aligned
         return poses[-1] @ external if external is not None and poses else self._fallback(poses)
 
@@ -255,6 +259,35 @@ class MotionPrior:
             self._model = ModelAlignment(intr, self.model_voxel, self.model_depth_max, self.depth_min,
                                          self.model_max_blocks)
             self._model.resume(recent, first_pose)
+
+    def lose(self) -> None:
+        """Tracking is lost at the last frame: neither it nor the motion to the next one is to be trusted (the
+        model does not integrate it)."""
+        self._prev_rgbd = None
+        if self._model is not None:
+            self._model.pending = False
+
+    def restart(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, T: np.ndarray,
+                keep_model: bool) -> np.ndarray:
+        """After a loss, this frame at ``T`` is the previous frame from now on. ``keep_model`` (relocalized in
+        the same map): the model alignment refines ``T`` first; else (a new chain) a new model starts at ``T``.
+        The pose the frame keeps is returned."""
+        if self.mode != 'odometry':
+            return T
+        if self._K is None:
+            self._K = self._intrinsic(intr)
+        self._prev_rgbd = self._rgbd(rgb_u8, depth_m)
+        if self.method != 'model':
+            return T
+        if keep_model and self._model is not None:
+            aligned = self._model.align(rgb_u8, depth_m, T, None, self.min_fitness)
+            return T if aligned is None else aligned
+        self._model = ModelAlignment(intr, self.model_voxel, self.model_depth_max, self.depth_min,
+                                     self.model_max_blocks)
+        self._model.anchor = np.linalg.inv(T)
+        self._model._set_input(rgb_u8, depth_m)
+        self._model.pending = True
+        return T
 
     def rebase(self) -> None:
         """Forget the previous frame (after a drop or a relocalisation the motion to it is unknown)."""

@@ -91,6 +91,8 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
         if need is not None:
             tracker.model = models[need]
         tf = tracker.track(f.rgb, f.depth, f.intrinsics, stamp)
+        if tf.lost:
+            continue
         ts = time.monotonic()
         info = mapper.add_frame(stamp, f.rgb, f.depth, f.intrinsics, tf.T_local, tf.schedule, tf.submap_id)
         if info is not None:
@@ -103,7 +105,7 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
                 log(f'frame {k}: submap {info["submap"]}, {info["points"]} points, window {info["window"]}, '
                     f'map loss {info["loss"]:.4f}, {(time.monotonic() - t0) / (k + 1):.2f} s/frame')
         if closer is not None:
-            closer.add_frame(tf.submap_id, tf.T_local, f.rgb, f.depth, f.intrinsics)
+            closer.add_frame(tf.submap_id, tf.T_local, f.rgb, f.depth, f.intrinsics, tf.chain_start)
             correct(closer.poll(wait=deterministic and tf.new_submap))
         if render_every and k % render_every == 0:
             kept[k] = (f, tf.submap_id, tf.T_local)
@@ -127,10 +129,10 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
     for name in ('map.ply', 'mesh.ply'):
         if (out / 'mapper' / name).exists():
             shutil.copyfile(out / 'mapper' / name, out / name)
-    n = len(tracker.frames)
+    n = len(tracker.frames) + tracker.frames_lost
     wall = time.monotonic() - t0
     # frames come from the bag itself, in order: none is superseded or rejected as a live input's may be
-    metrics = {'frames_in': n, 'frames_tracked': n, 'frames_dropped': 0, 'frames_superseded': 0,
+    metrics = {'frames_in': n, 'frames_tracked': len(tracker.frames), 'frames_dropped': 0, 'frames_superseded': 0,
                'frames_rejected': 0, 'frames_rejected_by_reason': {}, 'wall_s': round(wall, 3),
                'fps': round(n / wall, 3), 'capture_s': round(capture_s, 3), 'capture_fps': round(n / capture_s, 3),
                'submaps': len(mapper.submaps.submaps), **tracker.stats(),

@@ -24,6 +24,7 @@ from loopy_msgs_py.mapping_schedule import FrameSchedule, MappingSchedule
 from loopy_msgs_py.slam_config import SlamConfig
 
 from .motion_prior import MotionPrior
+from .relocalization import KeyframeDatabase
 from .tracking import FrameTracker
 
 TRACKING_MODES = ('neural', 'odometry')     # the prior refined by the solver, or the prior alone
@@ -46,6 +47,12 @@ class TrackedFrame:
     fallback: str = ''          # why the pose is the motion prior's guess ('' = the solver's pose)
     track_s: float = 0.0        # seconds the guess and the solver took
     covariance: np.ndarray | None = None  # 6x6 over (rotation, translation) increments in the local frame
+    status: str = 'tracking'    # 'tracking', 'relocalized', 'new_chain' or 'lost' (a lost frame has no pose)
+    chain_start: bool = False   # the first frame of a new submap chain, not linked to the one before
+
+    @property
+    def lost(self) -> bool:
+        return self.status == 'lost'
 
     @property
     def new_submap(self) -> bool:
@@ -54,6 +61,14 @@ class TrackedFrame:
     @property
     def mapping(self) -> bool:
         return self.schedule.mapping
+
+
+@dataclass
+class Loss:
+    """Tracking lost: why, the frames lost so far, and how many of them had depth to relocalize with."""
+    reason: str
+    frames: int = 0
+    tried: int = 0
 
 
 @dataclass
@@ -84,6 +99,12 @@ class TrackingSession:
         self.corrections: dict[int, np.ndarray] = {}     # T_map<-submap from the loop closer
         self.schedule = MappingSchedule(cfg.mapping.every, cfg.mapping.keyframe_every)
         self.external_frames = 0        # frames whose prior motion came from another odometry source
+        tc = cfg.tracking
+        self.keyframes = KeyframeDatabase(tc.reloc_min_inliers, tc.odometry_depth_max)
+        self.loss: Loss | None = None
+        self.frames_lost = 0
+        self.relocalized_after: list[int] = []      # frames lost before each relocalization
+        self.chains = 1
 
     def resume(self, frames: list[TrackedFrame], recent: list[tuple]) -> None:
         """A restarted tracker's state: the frames its checkpoint kept (loopy_tracker.checkpoint), the schedule
@@ -96,6 +117,10 @@ class TrackingSession:
         self.local_poses = [f.T_local for f in frames]
         if frames:
             self.prior.resume(recent, frames[0].T_local)
+        by_pose = {id(f.T_local): f.index for f in frames}
+        for rgb, depth, intr, T in recent:      # the newest frames are the keyframes a restart still has
+            if id(T) in by_pose:
+                self.keyframes.add(by_pose[id(T)], rgb, depth, intr)
 
     def make_model(self, cloud_state: dict, decoder_arrays: dict, submap_id: int, stamp_ns: int) -> Model:
         """A received model, ready to track against (assign it to ``model``); ValueError when its parts do
@@ -120,8 +145,15 @@ class TrackingSession:
         """``external_motion``: T_prev<-cur of the camera from another odometry source, the prior's motion."""
         k = len(self.frames)
         t0 = time.perf_counter()
+        if self.loss is not None:
+            return self._recover(rgb_u8, depth_m, intr, stamp_ns, t0)
         guess = self.prior.guess(rgb_u8, depth_m, intr, self.local_poses, external_motion)
         self.external_frames += external_motion is not None
+        reason = self._loss_reason(depth_m, intr) if k and self.cfg.tracking.relocalization else ''
+        if reason:
+            self.prior.lose()
+            self.loss = Loss(reason)
+            return self._recover(rgb_u8, depth_m, intr, stamp_ns, t0)
         loss, valid, tracked, iters, fallback = float('nan'), 0, False, 0, ''
         cov = self._prior_covariance()
         if k == 0:
@@ -138,16 +170,68 @@ class TrackingSession:
             fallback = '' if res.converged else 'solver did not improve on the guess'
             if res.converged and res.covariance is not None:
                 cov = res.covariance
+        if k % self.cfg.tracking.reloc_keyframe_every == 0 and self.cfg.tracking.relocalization:
+            self.keyframes.add(k, rgb_u8, depth_m, intr)
+        return self._append(k, stamp_ns, T, tracked, loss, valid, iters, fallback, t0, cov)
+
+    def _append(self, k, stamp_ns, T, tracked, loss, valid, iters, fallback, t0, cov, status='tracking',
+                chain_start=False) -> TrackedFrame:
         self.local_poses.append(T)
-        new_submap = k == 0 or needs_new_submap(T, self.keyframe_local, self.theta, self.sigma)
+        new_submap = k == 0 or chain_start or needs_new_submap(T, self.keyframe_local, self.theta, self.sigma)
         if new_submap:
             self.submap_id += 1
             self.keyframe_local = T.copy()
         f = TrackedFrame(k, stamp_ns, self.correction(self.submap_id) @ T, T, self.submap_id,
                          self.schedule.step(k, new_submap), tracked, loss, valid, iters, fallback,
-                         time.perf_counter() - t0, cov)
+                         time.perf_counter() - t0, cov, status, chain_start)
         self.frames.append(f)
         return f
+
+    def _loss_reason(self, depth_m: np.ndarray, intr: Intrinsics) -> str:
+        """Why this frame cannot be tracked ('' when it can): too little depth, or no measured motion (the
+        frame-to-frame odometry and the model alignment both failed, or the odometry alone without a model)."""
+        if not self._has_depth(depth_m):
+            return f'less than {self.cfg.tracking.min_depth_fraction:.0%} of the pixels have depth'
+        if not self.prior.measured:
+            return 'the odometry and the model alignment both failed'
+        return ''
+
+    def _has_depth(self, depth_m: np.ndarray) -> bool:
+        tc = self.cfg.tracking
+        ok = np.isfinite(depth_m) & (depth_m > self.prior.depth_min) & (depth_m < tc.odometry_depth_max)
+        return ok.mean() >= tc.min_depth_fraction
+
+    def _recover(self, rgb_u8, depth_m, intr, stamp_ns, t0) -> TrackedFrame:
+        """A frame while lost: relocalized against the keyframes, or the start of a new chain once
+        ``new_chain_after`` frames with depth failed, or lost (not appended: it has no pose)."""
+        k, tc, loss = len(self.frames), self.cfg.tracking, self.loss
+        if self._has_depth(depth_m):
+            r = self.keyframes.query(rgb_u8, depth_m, intr)
+            if r is not None:
+                kf = self.frames[r.index]
+                T_map = self.correction(kf.submap_id) @ kf.T_local @ r.T_kf_cur
+                T = self.prior.restart(rgb_u8, depth_m, intr, np.linalg.inv(self.correction(self.submap_id)) @ T_map,
+                                       keep_model=True)
+                self.relocalized_after.append(loss.frames)
+                self.loss = None
+                self.keyframes.add(k, rgb_u8, depth_m, intr)
+                return self._append(k, stamp_ns, T, False, float('nan'), 0, 0,
+                                    f'relocalized against frame {r.index} ({r.inliers} inliers)', t0,
+                                    self._prior_covariance(), 'relocalized')
+            loss.tried += 1
+            if loss.tried > tc.new_chain_after:
+                T = self.prior.restart(rgb_u8, depth_m, intr, self.local_poses[-1], keep_model=False)
+                self.loss = None
+                self.chains += 1
+                self.keyframes.add(k, rgb_u8, depth_m, intr)
+                return self._append(k, stamp_ns, T, False, float('nan'), 0, 0,
+                                    f'new chain after {loss.frames} lost frames', t0,
+                                    np.eye(6) * UNKNOWN_POSE_STD ** 2, 'new_chain', chain_start=True)
+        self.frames_lost += 1
+        loss.frames += 1
+        last = self.frames[-1]
+        return TrackedFrame(k, stamp_ns, last.T_wc, last.T_local, last.submap_id, FrameSchedule(k, False, False, False),
+                            False, float('nan'), 0, 0, f'lost: {loss.reason}', time.perf_counter() - t0, None, 'lost')
 
     def _prior_covariance(self) -> np.ndarray:
         """The motion prior's uncertainty: its frame-to-frame odometry's information turned into the local
@@ -173,7 +257,9 @@ class TrackingSession:
                 'track_s_mean': float(np.mean([f.track_s for f in fr])) if fr else 0.0,
                 'odometry_method': self.cfg.tracking.odometry_method,
                 'odometry_failures': self.prior.odometry_failures, 'model_failures': self.prior.model_failures,
-                'external_odometry_frames': self.external_frames}
+                'external_odometry_frames': self.external_frames, 'frames_lost': self.frames_lost,
+                'relocalizations': len(self.relocalized_after),
+                'frames_to_relocalize': list(self.relocalized_after), 'submap_chains': self.chains}
 
     def correction(self, submap_id: int) -> np.ndarray:
         """T_map<-submap (loopy_msgs_py.corrections)."""

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray, PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path as PathMsg
 from rclpy.node import Node
@@ -40,7 +41,7 @@ from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
 from loopy_msgs_py.frames import (DEFAULT_BASE_TO_CAMERA, base_pose, camera_start_pose, extrinsic, twist,
                                   world_covariance_to_base)
 from loopy_msgs_py.graph_reset import offer_graph_reset
-from loopy_msgs_py.node_diagnostics import OK, WARN, NodeDiagnostics
+from loopy_msgs_py.node_diagnostics import ERROR, OK, WARN, NodeDiagnostics
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node, settle_parameters
 from loopy_msgs_py.output_files import WriteFailures, write_text
 from loopy_msgs_py.rgbd_input import RGBDInput
@@ -99,6 +100,7 @@ class TrackerNode(Node):
         self.odom_pub = self.create_publisher(Odometry, topics.relative(topics.ODOMETRY), 10)
         self.path_pub = self.create_publisher(PathMsg, topics.relative(topics.PATH), latched)
         self.kf_pub = self.create_publisher(PoseStamped, topics.relative(topics.KEYFRAMES), topics.stream_qos())
+        self.status_pub = self.create_publisher(DiagnosticArray, topics.relative(topics.TRACKING_STATUS), 10)
         self.local_pub = self.create_publisher(PointCloud2, topics.relative(topics.TRACKED_FRAMES), topics.stream_qos())
         self.ack_pub = self.create_publisher(Header, d('ack_topic', topics.relative(topics.PLAYER_ACK)),
                                              topics.stream_qos())
@@ -120,7 +122,7 @@ class TrackerNode(Node):
         offer_graph_reset(self, self._reset)
         settle_parameters(self, cfg, {'publish_tf': self._set_publish_tf,
                                                    'odom_max_gap_s': self._set_odom_max_gap})
-        NodeDiagnostics(self, 'tracking', self._health)
+        self.diagnostics = NodeDiagnostics(self, 'tracking', self._health)
         self.t_track = 0.0
         self.get_logger().info(f'tracking on {self.device}, preset {cfg.preset}, init {cfg.tracking.init}, '
                                f'{cfg.tracking.iters} iterations x {cfg.tracking.pixels} pixels, '
@@ -289,6 +291,8 @@ class TrackerNode(Node):
             return OK, 'waiting for frames', values
         last = frames[-1]
         values['submap'] = last.submap_id
+        if self.session.loss is not None:
+            return ERROR, f'lost after frame {last.index}: {self.session.loss.reason}; relocalizing', values
         if last.fallback and last.fallback != 'odometry mode':
             return WARN, f'frame {last.index}: {last.fallback}', values
         return OK, 'tracking', values
@@ -403,16 +407,25 @@ class TrackerNode(Node):
             if motion is None:
                 self.get_logger().warning('external odometry stale at this frame: RGB-D odometry prior instead',
                                           throttle_duration_sec=10.0)
+        was_lost = self.session.loss is not None
         f = self.session.track(rgb, depth, intr, stamp_ns, motion)
+        stamp = ns_to_stamp(stamp_ns)
+        self._publish_status(f, stamp)
+        if f.lost:
+            self._on_lost(f, was_lost, stamp)
+            return
+        if f.status != 'tracking':
+            self.get_logger().warning(f'frame {f.index}: {f.fallback}')
+            self.diagnostics.publish()
         if self.checkpoint is not None:
             self.writes.attempt(f'the checkpoint to {self.checkpoint.root}', self.checkpoint.append, f, rgb, depth, intr)
         self.t_track += time.monotonic() - t0
-        stamp = ns_to_stamp(stamp_ns)
         if f.new_submap:
             kf = matrix_to_pose_stamped(f.T_local, stamp, topics.submap_frame(f.submap_id))
             self.kf_pub.publish(kf)
             self.get_logger().info(f'frame {f.index}: global keyframe, submap {f.submap_id}')
-        self.local_pub.publish(record_to_msg(TrackedFrameRecord(stamp_ns, f.submap_id, f.T_local, f.schedule)))
+        self.local_pub.publish(record_to_msg(TrackedFrameRecord(stamp_ns, f.submap_id, f.T_local, f.schedule,
+                                                                f.chain_start)))
         self.pose_pub.publish(matrix_to_pose_stamped(f.T_wc, stamp, self.map_frame))
         self.odom_pub.publish(self._odometry(f, stamp))
         if self.tf_pubs is not None:
@@ -430,9 +443,34 @@ class TrackerNode(Node):
                                    f'{self.t_track / (f.index + 1):.2f} s/frame, {st["frames_fallback"]} fallbacks, '
                                    f'{self.dropped} dropped')
 
+    def _on_lost(self, f, was_lost: bool, stamp) -> None:
+        """A frame without a pose: nothing goes to the mapper or the loop closer (no mapping or loop-closure
+        integration while lost), no pose is published; lockstep acknowledges it."""
+        if not was_lost:
+            self.get_logger().error(f'tracking lost at frame {f.index} ({f.fallback[len("lost: "):]}): no pose, '
+                                    'mapping and loop closure paused while each frame is relocalized against the '
+                                    f'keyframes; a new submap chain after {self.cfg.tracking.new_chain_after} '
+                                    'frames with depth')
+            self.diagnostics.publish()
+        if self.lockstep and f.stamp_ns not in self.acked_early:
+            self.ack_pub.publish(Header(stamp=stamp))
+        self.acked_early.discard(f.stamp_ns)
+
+    def _publish_status(self, f, stamp) -> None:
+        """/loopy/tracking_status, the companion of /loopy/pose: each frame's tracking state at its stamp."""
+        level = {'tracking': OK, 'lost': ERROR}.get(f.status, WARN)
+        values = {'status': f.status, 'frame': f.index, 'submap': f.submap_id, 'fallback': f.fallback,
+                  'frames_lost': self.session.frames_lost, 'chain_start': int(f.chain_start)}
+        msg = DiagnosticArray()
+        msg.header.stamp, msg.header.frame_id = stamp, self.map_frame
+        msg.status = [DiagnosticStatus(level=level, name=f'{self.get_name()}: tracking', message=f.status,
+                                       hardware_id='loopy', values=[KeyValue(key=k, value=str(v))
+                                                                    for k, v in values.items()])]
+        self.status_pub.publish(msg)
+
     def finish(self) -> None:
         frames = self.session.frames
-        self.get_logger().info(f'{len(frames)} frames tracked, {self.dropped} dropped, '
+        self.get_logger().info(f'{len(frames)} frames tracked, {self.session.frames_lost} lost, {self.dropped} dropped, '
                                f'{self.input.rejected} rejected, {self.session.prior.odometry_failures} '
                                f'odometry failures, {self.session.prior.model_failures} model alignment failures')
         if self.output_dir and frames:

@@ -97,7 +97,7 @@ def main(argv=None) -> int:
     f.add_argument('source', help='clean camera bag')
     f.add_argument('out_dir')
     f.add_argument('--at', type=int, default=None, help='first faulty frame (default: a third into the bag)')
-    f.add_argument('--only', nargs='*', default=None, metavar='FAULT', help='write only these faults')
+    f.add_argument('--only', nargs='*', default=None, metavar='FAULT', help='write only these faults (the tracking-loss bags covered and kidnap only when named)')
     f.add_argument('--max-frames', type=int, default=0, help="use the source's first N frames (0: all)")
     f.set_defaults(func=cmd_faults)
     a = ap.parse_args(argv)

@@ -3,7 +3,8 @@
 Each bag replays the clean frames with one fault injected over a window of frames, and carries a sidecar
 ``fault.json`` that names the fault, what was done, the source frames it touched (``frames``), and what the
 graph is expected to do with them (``outcome``: 'rejected' frames are dropped and counted by reason,
-'tracked' frames go on into the trajectory, 'ignored' means a message the graph must not act on). The ATE of
+'tracked' frames go on into the trajectory, 'ignored' means a message the graph must not act on, 'lost'
+frames lose tracking, which relocalization or a new submap chain recovers). The ATE of
 a run on a fault bag is meant to be compared with the clean run's over the frames the fault left alone.
 """
 from __future__ import annotations
@@ -26,6 +27,8 @@ CAMERA_INFO_LATE_S = 3.0
 GAP_S = 2.0
 BURST_FRAMES, BURST_RATE = 30, 10
 HUGE_SIDE = 4096
+COVERED_S, COVERED_AT = 2.0, 0.77       # on the bundled bag: frames 231 to 290, back where frame 0 looked
+KIDNAP_S, KIDNAP_AT = 2.0, 0.4          # on the bundled bag: frames 120 to 179
 
 
 @dataclass
@@ -42,7 +45,7 @@ class Emit:
 class FaultSpec:
     name: str
     description: str
-    outcome: str                       # 'rejected', 'tracked' or 'ignored' (see the module docstring)
+    outcome: str                       # 'rejected', 'tracked', 'ignored' or 'lost' (see the module docstring)
     reason: str = ''                   # the frames_rejected_by_reason key rejected frames are counted under
     transport: str = 'raw'             # the image_transport a run of the graph on this bag needs
     frames: list[int] = field(default_factory=list)
@@ -210,6 +213,36 @@ def _none(compressed: bool) -> Callable[[Source], tuple[FaultSpec, list[Emit]]]:
 REFERENCES = {'clean': _none(False), 'clean_compressed': _none(True)}
 
 
+def _covered(src: Source):
+    """The lens covered for 2 s late in the sequence: black colour and zero depth in place of those frames,
+    after which the camera shows a place mapped long before (the bundled bag closes its loop there)."""
+    n = round(COVERED_S * 1e9 / src.dt)
+    at = min(round(len(src.frames) * COVERED_AT), len(src.frames) - n - 1)
+    emits = src.clean()
+    window = list(range(at, at + n))
+    for k in window:
+        f = src.frames[k]
+        color, depth, _ = frame_messages(np.zeros_like(f.rgb), np.zeros_like(f.depth), f.intrinsics,
+                                         ns_to_stamp(src.stamps[k]))
+        emits[k] = Emit(src.stamps[k], color, depth, emits[k].info, emits[k].gt)
+    return FaultSpec('covered', f'{COVERED_S:g} s of black colour and zero depth (the lens covered), then the '
+                     'camera back at a place already mapped', 'lost', 'no_valid_depth', frames=window), emits
+
+
+def _kidnap(src: Source):
+    """2 s of frames cut out: the camera reappears elsewhere, at a place not mapped before."""
+    n = round(KIDNAP_S * 1e9 / src.dt)
+    at = round(len(src.frames) * KIDNAP_AT)
+    window = list(range(at, min(at + n, len(src.frames) - 1)))
+    emits = [e for k, e in enumerate(src.clean()) if k not in set(window)]
+    return FaultSpec('kidnap', f'{len(window)} frames ({KIDNAP_S:g} s) cut out: the camera reappears elsewhere',
+                     'lost', frames=window), emits
+
+
+# tracking loss (issue: relocalization), written only when named: the fault suite's ATE rule does not hold
+LOSSES = {'covered': _covered, 'kidnap': _kidnap}
+
+
 FAULTS: dict[str, Callable[[Source], tuple[FaultSpec, list[Emit]]]] = {
     'corrupt_jpeg': _corrupt('jpeg'), 'corrupt_png': _corrupt('png'), 'wrong_encoding': _wrong_encoding,
     'size_mismatch': _size_mismatch, 'depth_nan': _bad_depth('nan'), 'depth_inf': _bad_depth('inf'),
@@ -235,15 +268,15 @@ def write_fault_bags(source: str | Path, out_dir: str | Path, at: int | None = N
     at = len(frames) // 3 if at is None else at
     if not 1 <= at < len(frames) - 3:
         raise ValueError(f'--at must lie in [1, {len(frames) - 4}], got {at}')
-    unknown = set(only or ()) - set(FAULTS) - set(REFERENCES)
+    unknown = set(only or ()) - set(FAULTS) - set(REFERENCES) - set(LOSSES)
     if unknown:
-        raise ValueError(f'unknown faults {sorted(unknown)}; known: {", ".join(FAULTS)}')
+        raise ValueError(f'unknown faults {sorted(unknown)}; known: {", ".join([*FAULTS, *LOSSES])}')
     src = Source(frames, stamps, int(np.median(np.diff(stamps))), at)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, make in {**REFERENCES, **FAULTS}.items():
-        if only and name not in only:
+    for name, make in {**REFERENCES, **FAULTS, **LOSSES}.items():
+        if (only and name not in only) or (name in LOSSES and not only):
             continue
         spec, emits = make(src)
         path = out_dir / name

@@ -3,8 +3,10 @@
 A PointCloud2 of one point in the frame ``submap_<id>`` (the submap the frame belongs to; a viewer shows it as
 the camera centre): ``x, y, z, qx, qy, qz, qw`` (FLOAT64) are T_submap<-camera; ``index`` (UINT32) is the
 tracker's frame count; ``new_submap``, ``mapping`` and ``keyframe`` (UINT8, 0 or 1) are its mapping-schedule
-decision. The mapper follows that decision instead of running a schedule of its own, so the two sides cannot
-disagree (a frame the mapper misses shifts nothing).
+decision; ``chain_start`` (UINT8) marks the first frame of a new submap chain (tracking lost and not
+relocalized: its submap is not linked to the one before; optional, 0 when absent). The mapper follows that
+decision instead of running a schedule of its own, so the two sides cannot disagree (a frame the mapper misses
+shifts nothing).
 """
 from __future__ import annotations
 
@@ -21,7 +23,8 @@ from .pointcloud import cloud_to_structured, structured_to_cloud
 from .pose import matrix_to_pose, ns_to_stamp, pose_to_matrix, stamp_to_ns
 
 _DTYPE = np.dtype([(name, '<f8') for name in ('x', 'y', 'z', 'qx', 'qy', 'qz', 'qw')] +
-                  [('index', '<u4'), ('new_submap', 'u1'), ('mapping', 'u1'), ('keyframe', 'u1')])
+                  [('index', '<u4'), ('new_submap', 'u1'), ('mapping', 'u1'), ('keyframe', 'u1'), ('chain_start', 'u1')])
+_OPTIONAL = {'chain_start'}
 
 
 @dataclass(frozen=True)
@@ -30,13 +33,14 @@ class TrackedFrameRecord:
     submap_id: int
     T_local: np.ndarray          # T_submap<-camera
     schedule: FrameSchedule
+    chain_start: bool = False
 
 
 def record_to_msg(rec: TrackedFrameRecord) -> PointCloud2:
     p, s = matrix_to_pose(rec.T_local), rec.schedule
     arr = np.zeros(1, _DTYPE)
     arr[0] = (p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
-              p.orientation.w, s.index, s.new_submap, s.mapping, s.keyframe)
+              p.orientation.w, s.index, s.new_submap, s.mapping, s.keyframe, rec.chain_start)
     return structured_to_cloud(arr, submap_frame(rec.submap_id), ns_to_stamp(rec.stamp_ns))
 
 
@@ -45,7 +49,7 @@ def msg_to_record(msg: PointCloud2) -> TrackedFrameRecord:
     non-rigid pose."""
     sid = submap_id(msg.header.frame_id)
     arr = cloud_to_structured(msg)
-    missing = set(_DTYPE.names) - set(arr.dtype.names or ())
+    missing = set(_DTYPE.names) - _OPTIONAL - set(arr.dtype.names or ())
     if missing or len(arr) != 1:
         raise ConversionError(f'expected one record with fields {list(_DTYPE.names)}, got {len(arr)} '
                               f'with {list(arr.dtype.names or ())}')
@@ -56,4 +60,5 @@ def msg_to_record(msg: PointCloud2) -> TrackedFrameRecord:
         float(r['qx']), float(r['qy']), float(r['qz']), float(r['qw']))
     return TrackedFrameRecord(stamp_to_ns(msg.header.stamp), sid, pose_to_matrix(pose),
                               FrameSchedule(int(r['index']), bool(r['new_submap']), bool(r['mapping']),
-                                            bool(r['keyframe'])))
+                                            bool(r['keyframe'])),
+                              bool(r['chain_start']) if 'chain_start' in arr.dtype.names else False)

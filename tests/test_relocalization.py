@@ -1,0 +1,80 @@
+"""Tracking loss and relocalization (ROS-free): the keyframe database and the tracking session on the bundled
+bag with frames cut out, as a kidnapped or covered camera gives them."""
+import numpy as np
+import pytest
+
+from conftest import BUNDLED_BAG
+from loopy_msgs_py.slam_config import load_preset
+from loopy_tracker.relocalization import KeyframeDatabase
+from loopy_tracker.session import TrackingSession
+
+
+@pytest.fixture(scope='module')
+def bag():
+    from loopy_msgs_py.bags.bag_io import read_bag_frames, read_ground_truth
+    fr, _ = read_bag_frames(BUNDLED_BAG)
+    _, gt = read_ground_truth(BUNDLED_BAG)
+    return list(fr), gt
+
+
+def relative_error_m(T_a, T_b, G_a, G_b) -> float:
+    """Translation error of the estimated motion a -> b against the true one."""
+    return float(np.linalg.norm((np.linalg.inv(T_a) @ T_b)[:3, 3] - (np.linalg.inv(G_a) @ G_b)[:3, 3]))
+
+
+def test_keyframes_relocalize_a_frame_that_sees_a_mapped_place_and_refuse_one_that_does_not(bag):
+    """The bag's last frames look where its first did (measured: 37 to 48 PnP inliers against frame 0, 3 to 10
+    cm); frame 180 sees nothing of frames 0 to 119 (at most 8 matches survive)."""
+    fr, gt = bag
+    db = KeyframeDatabase(min_inliers=30)
+    for k in range(0, 120, 10):
+        db.add(k, fr[k].rgb, fr[k].depth, fr[k].intrinsics)
+    r = db.query(fr[299].rgb, fr[299].depth, fr[299].intrinsics)
+    assert r is not None and r.index <= 20 and r.inliers >= 30
+    assert relative_error_m(np.eye(4), r.T_kf_cur, gt[r.index], gt[299]) < 0.08
+    assert db.query(fr[180].rgb, fr[180].depth, fr[180].intrinsics) is None
+    blank = np.zeros_like(fr[180].rgb)
+    assert db.query(blank, fr[180].depth, fr[180].intrinsics) is None
+
+
+def run(fr, indices, cfg=None):
+    s = TrackingSession(cfg or load_preset('cpu'))
+    out = [(k, s.track(fr[k].rgb, fr[k].depth, fr[k].intrinsics, int(fr[k].stamp * 1e9))) for k in indices]
+    return s, out
+
+
+def test_a_camera_back_at_a_mapped_place_is_relocalized_into_the_same_map(bag):
+    """Frames 0-40, then (the lens covered meanwhile) 285-299: the first frames after the gap have no odometry
+    to the last one and are lost until one is relocalized (measured: 3 lost, then 68 inliers against frame 0);
+    it resumes at the true pose relative to the start within the PnP's accuracy (measured 6.0 cm), and the
+    model alignment of the next frames brings it to the map's own drift (2.8 to 4.4 cm; the odometry alone
+    drifts 8 cm over frames 0 to 40)."""
+    fr, gt = bag
+    s, out = run(fr, [*range(41), *range(285, 300)])
+    after = [(k, f) for k, f in out if k >= 285]
+    status = [f.status for _, f in after]
+    assert 'relocalized' in status and 'new_chain' not in status, status
+    first = status.index('relocalized')
+    assert first <= 3 and all(x == 'tracking' for x in status[first + 1:]), status
+    assert s.stats()['frames_lost'] == first and s.stats()['relocalizations'] == 1
+    T0 = s.frames[0].T_local
+    errors = [relative_error_m(T0, f.T_local, gt[0], gt[k]) for k, f in after[first:]]
+    assert errors[0] < 0.08 and max(errors[1:]) < 0.06, errors
+    assert len(s.frames) == 41 + len(after) - first          # a lost frame has no pose
+
+
+def test_a_kidnapped_camera_starts_a_new_chain_after_the_configured_frames(bag):
+    """Frames 0-40, then 180 on (a place not mapped before): lost until ``new_chain_after`` frames with depth
+    failed to relocalize, then a new submap that is flagged as not linked to the one before."""
+    fr, _ = bag
+    cfg = load_preset('cpu')
+    cfg.tracking.new_chain_after = 5
+    s, out = run(fr, [*range(41), *range(180, 195)], cfg)
+    status = [f.status for k, f in out if k >= 180]
+    assert status[:5] == ['lost'] * 5 and status[5] == 'new_chain', status
+    start = next(f for _, f in out if f.status == 'new_chain')
+    assert start.chain_start and start.new_submap and start.submap_id == s.frames[40].submap_id + 1
+    assert not any(f.chain_start for f in s.frames if f is not start)
+    assert all(x == 'tracking' for x in status[6:]), status
+    st = s.stats()
+    assert (st['frames_lost'], st['submap_chains'], st['relocalizations']) == (5, 2, 0)
