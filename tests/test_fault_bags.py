@@ -141,3 +141,54 @@ def test_graph_survives_every_fault_bag(fault_bags, clean_bag, tmp_path):
         problems += [(name, what, table[name]) for what, ok in checks.items() if not ok]
     print(json.dumps(table, indent=1))
     assert not problems, problems
+
+
+def ate_after(out, bag, after_ns):
+    """The whole trajectory aligned to the ground truth; the RMSE of the errors of its poses after ``after_ns``."""
+    from loopy_msgs_py.time_sync import match_sorted
+    gs, gp = read_ground_truth(bag)
+    es, ep = read_tum_trajectory(out / 'trajectory.txt')
+    T = evaluate_trajectory(es, ep, gs, gp).alignment
+    ie, ig = np.array(match_sorted(es, gs, 0.02)).T
+    err = np.linalg.norm(ep[ie, :3, 3] @ T[:3, :3].T + T[:3, 3] - gp[ig, :3, 3], axis=1)
+    return float(np.sqrt(np.mean(err[np.asarray(es)[ie] * 1e9 > after_ns] ** 2)))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(3600)
+def test_graph_relocalizes_a_covered_or_kidnapped_camera_into_one_map(tmp_path):
+    """The whole bundled bag with loop closure: the lens covered for 2 s late in the loop (the camera comes back
+    where it started), and 2 s cut out a third in (it reappears where nothing was mapped; a new chain that loop
+    closure joins). Each ends with one map: the frames after the fault are within 2 cm ATE of the clean run's."""
+    bags = tmp_path / 'bags'
+    run_exe('loopy-bag', 'faults', str(BUNDLED_BAG), str(bags), '--only', 'clean', 'covered', 'kidnap', timeout=600)
+    stamps = [round(s * 1e9) for s in read_ground_truth(bags / 'clean')[0]]
+
+    def run(name):
+        env = ros_environment(next_domain_id(), tmp_path / name / 'roslog')
+        run_exe('loopy-slam', 'run', '--bag', str(bags / name), '--preset', 'cpu', '--out', str(tmp_path / name),
+                '--no-finalize', '--domain-id', env['ROS_DOMAIN_ID'], env=env, timeout=1500)
+        return json.loads((tmp_path / name / 'metrics.json').read_text())
+
+    run('clean')
+    table = {}
+    for name in ('covered', 'kidnap'):
+        side = json.loads((bags / name / 'fault.json').read_text())
+        m = run(name)
+        after = stamps[side['frames'][-1]]
+        ate, ref = ate_after(tmp_path / name, bags / name, after), ate_after(tmp_path / 'clean', bags / 'clean', after)
+        log = '\n'.join(p.read_text() for p in (tmp_path / name / 'logs').glob('tracker*.log'))
+        table[name] = {k: m.get(k) for k in ('frames_in', 'frames_tracked', 'frames_lost', 'frames_rejected',
+                                             'relocalizations', 'frames_to_relocalize', 'submap_chains',
+                                             'loops_accepted')}
+        table[name].update(ate_after_cm=round(100 * ate, 2), clean_ate_after_cm=round(100 * ref, 2))
+        print(name, json.dumps(table[name]))
+        assert m['nodes_missing'] == [] and not any(m.get('respawns', {}).values()), m
+        assert log.count('tracking lost at frame') >= 1, name
+        assert m['frames_in'] == m['frames_tracked'] + m['frames_lost'] + m.get('frames_rejected', 0), m
+        if name == 'covered':
+            assert m['relocalizations'] >= 1 and m['submap_chains'] == 1, m
+            assert m['frames_rejected_by_reason'] == {'no_valid_depth': len(side['frames'])}, m
+        else:
+            assert m['submap_chains'] == 2, m
+        assert ate <= ref + 0.02, table

@@ -138,3 +138,31 @@ def test_pgo_rejects_a_wrong_loop_edge_and_recovers_the_true_corrections():
         err = np.linalg.inv(T) @ r.corrections[s]
         assert np.linalg.norm(err[:3, 3]) < 0.01, s
         assert np.degrees(Rotation.from_matrix(err[:3, :3]).magnitude()) < 0.5, s
+
+
+def test_a_submap_chain_started_after_a_tracking_loss_is_joined_by_its_loop():
+    """Submaps 0-1 and 2-3 are two chains (tracking lost before 2, which started where 1 ended): 2 gets no
+    odometry edge, the loop 3 -> 0 is not judged by a rotation nothing predicts, and the pose graph starts
+    chain 1 where that loop puts it, so the line process keeps the loop and both chains land in one map.
+    From the identity the same loop disagrees by 90 degrees and 2 m and is pruned."""
+    from loopy_loop_closer.session import LoopCloserSession, SubmapRecord
+    from loopy_msgs_py.slam_config import LoopClosureConfig
+    s = LoopCloserSession(LoopClosureConfig(), Vocabulary.load(str(DEFAULT_VOCABULARY)))
+    for sid in range(4):
+        s.submaps[sid] = SubmapRecord(sid, np.eye(4), None, chain_start=sid == 2)
+    strong = np.eye(6) * 1e4
+    s.graph.add_odometry(Constraint(1, 0, np.eye(4), strong, 0.9, 0.01))
+    s.graph.add_odometry(Constraint(3, 2, np.eye(4), strong, 0.9, 0.01))
+    D = pose((2.0, 0.5, 0.0), (0, 0, 90))                  # where chain 1's frame lies in the map
+    loop = Constraint(3, 0, D, strong, 0.6, 0.01)
+    assert [s.chain(k) for k in range(4)] == [0, 0, 1, 1]
+    assert s.rotation_disagreement(3, 0, D) == 0.0        # no accepted loop joins the chains yet
+    assert not s.graph.optimize([loop]).accepted          # from the identity: pruned
+    s.graph.add_loop(loop)
+    corrections = s.optimize()
+    assert s.result.accepted == [loop]
+    for sid in (2, 3):
+        np.testing.assert_allclose(corrections[sid], D, atol=1e-3)
+    for sid in (0, 1):
+        np.testing.assert_allclose(corrections[sid], np.eye(4), atol=1e-3)
+    assert s.rotation_disagreement(3, 0, D) < 1e-3        # joined: judged against the estimate again

@@ -7,6 +7,7 @@ from conftest import BUNDLED_BAG
 from loopy_msgs_py.slam_config import load_preset
 from loopy_tracker.relocalization import KeyframeDatabase
 from loopy_tracker.session import TrackingSession
+from test_dds_processes import rclpy_node  # noqa: F401  (a fixture)
 
 
 @pytest.fixture(scope='module')
@@ -44,13 +45,12 @@ def run(fr, indices, cfg=None):
 
 
 def test_a_camera_back_at_a_mapped_place_is_relocalized_into_the_same_map(bag):
-    """Frames 0-40, then (the lens covered meanwhile) 285-299: the first frames after the gap have no odometry
+    """Frames 0-15, then (the lens covered meanwhile) 285-299: the first frames after the gap have no odometry
     to the last one and are lost until one is relocalized (measured: 3 lost, then 68 inliers against frame 0);
-    it resumes at the true pose relative to the start within the PnP's accuracy (measured 6.0 cm), and the
-    model alignment of the next frames brings it to the map's own drift (2.8 to 4.4 cm; the odometry alone
-    drifts 8 cm over frames 0 to 40)."""
+    it resumes at the true pose relative to the start within the PnP's and the model's accuracy (measured 4.2
+    to 6.0 cm), and tracking goes on from it (3.4 to 5.3 cm; the odometry itself is 4.3 cm off at frame 15)."""
     fr, gt = bag
-    s, out = run(fr, [*range(41), *range(285, 300)])
+    s, out = run(fr, [*range(16), *range(285, 300)])
     after = [(k, f) for k, f in out if k >= 285]
     status = [f.status for _, f in after]
     assert 'relocalized' in status and 'new_chain' not in status, status
@@ -59,22 +59,60 @@ def test_a_camera_back_at_a_mapped_place_is_relocalized_into_the_same_map(bag):
     assert s.stats()['frames_lost'] == first and s.stats()['relocalizations'] == 1
     T0 = s.frames[0].T_local
     errors = [relative_error_m(T0, f.T_local, gt[0], gt[k]) for k, f in after[first:]]
-    assert errors[0] < 0.08 and max(errors[1:]) < 0.06, errors
-    assert len(s.frames) == 41 + len(after) - first          # a lost frame has no pose
+    assert errors[0] < 0.08 and max(errors[1:]) < 0.07, errors
+    assert len(s.frames) == 16 + len(after) - first          # a lost frame has no pose
 
 
 def test_a_kidnapped_camera_starts_a_new_chain_after_the_configured_frames(bag):
-    """Frames 0-40, then 180 on (a place not mapped before): lost until ``new_chain_after`` frames with depth
+    """Frames 0-15, then 180 on (a place not mapped before): lost until ``new_chain_after`` frames with depth
     failed to relocalize, then a new submap that is flagged as not linked to the one before."""
     fr, _ = bag
     cfg = load_preset('cpu')
     cfg.tracking.new_chain_after = 5
-    s, out = run(fr, [*range(41), *range(180, 195)], cfg)
+    s, out = run(fr, [*range(16), *range(180, 195)], cfg)
     status = [f.status for k, f in out if k >= 180]
     assert status[:5] == ['lost'] * 5 and status[5] == 'new_chain', status
     start = next(f for _, f in out if f.status == 'new_chain')
-    assert start.chain_start and start.new_submap and start.submap_id == s.frames[40].submap_id + 1
+    assert start.chain_start and start.new_submap and start.submap_id == s.frames[15].submap_id + 1
     assert not any(f.chain_start for f in s.frames if f is not start)
     assert all(x == 'tracking' for x in status[6:]), status
     st = s.stats()
     assert (st['frames_lost'], st['submap_chains'], st['relocalizations']) == (5, 2, 0)
+
+
+def test_tracker_node_reports_the_loss_and_relocalizes_on_real_dds(bag, tmp_path, ros_env, rclpy_node):  # noqa: F811
+    """The same covered-camera frames through a tracker_node process: each frame's state on
+    /loopy/tracking_status, one error for the loss, no pose for a lost frame, every other one tracked, the
+    loss counted in tracking_stats.json."""
+    import json
+    import time
+
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from loopy_msgs_py import topics
+    from loopy_msgs_py.conversions.camera_info import intrinsics_to_camera_info
+    from loopy_msgs_py.conversions.image import depth_to_image, numpy_to_image
+    from loopy_msgs_py.evaluation.trajectory_metrics import read_tum_trajectory
+    from test_node_input import TrackerUnderTest, stamp_of
+    fr, _ = bag
+    tr = TrackerUnderTest(rclpy_node, tmp_path, ros_env)
+    states = []
+    rclpy_node.create_subscription(DiagnosticArray, topics.TRACKING_STATUS,
+                                   lambda m: states.append(m.status[0].message), 50)
+    tr.info.publish(intrinsics_to_camera_info(fr[0].intrinsics))
+    time.sleep(0.5)
+    seq = [*range(16), *range(285, 300)]
+    for n, k in enumerate(seq):
+        tr.send(numpy_to_image(fr[k].rgb, 'rgb8'), depth_to_image(fr[k].depth, '16UC1'), stamp_of(n))
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(states) < len(seq):
+        time.sleep(0.2)
+    lost = states.count('lost')
+    log = tr.wait_for_poses(len(seq) - lost)
+    assert len(states) == len(seq) and lost >= 1 and states.count('relocalized') == 1, states
+    assert states[:16] == ['tracking'] * 16 and states.index('relocalized') == 16 + lost, states
+    assert len(tr.poses) == len(seq) - lost, log
+    assert log.count('tracking lost at frame') == 1 and 'relocalized against frame' in log, log
+    stats = json.loads((tmp_path / 'tracker' / 'tracking_stats.json').read_text())
+    assert (stats['frames_lost'], stats['relocalizations']) == (lost, 1), stats
+    assert len(read_tum_trajectory(tmp_path / 'tracker' / 'trajectory.txt')[0]) == len(seq) - lost

@@ -1,6 +1,7 @@
 """Robust pose graph optimization over submap corrections (paper Eq. 5, Choi et al. 2015).
 
-Nodes are the corrections T_s (submap frame -> map), initialised to the identity at every run; odometry
+Nodes are the corrections T_s (submap frame -> map), initialised to the identity at every run (a submap chain
+started after a tracking loss is placed by its first loop, see LoopCloserSession); odometry
 edges are identity constraints between consecutive submaps (a new submap starts in its predecessor's
 frame); loop edges are registrations T_st. Open3D's global optimization (Levenberg-Marquardt with a line
 process) runs both stages of the paper: loops whose line-process weight falls below l_min are pruned
@@ -40,17 +41,21 @@ class SubmapPoseGraph:
         self.loops = [x for x in self.loops if (x.source, x.target) != (c.source, c.target)] + [c]
 
     def nodes(self) -> list[int]:
-        ids = {0} | set(self.odometry) | {c.source for c in self.odometry.values()}
+        # an edge's both ends: a chain's first submap (no odometry edge of its own) is the target of the next's
+        ids = {0} | set(self.odometry) | {c.source for c in self.odometry.values()} | \
+            {c.target for c in self.odometry.values()}
         ids |= {c.source for c in self.loops} | {c.target for c in self.loops}
         return sorted(ids)
 
-    def optimize(self, loops: list[Constraint] | None = None) -> PGOResult:
+    def optimize(self, loops: list[Constraint] | None = None,
+                 initial: dict[int, np.ndarray] | None = None) -> PGOResult:
+        """``initial``: start poses of some nodes (the identity for the others)."""
         loops = self.loops if loops is None else loops
         ids = self.nodes()
         index = {sid: k for k, sid in enumerate(ids)}
         g = REG.PoseGraph()
-        for _ in ids:
-            g.nodes.append(REG.PoseGraphNode(np.eye(4)))
+        for sid in ids:
+            g.nodes.append(REG.PoseGraphNode((initial or {}).get(sid, np.eye(4))))
         for sid in ids[1:]:
             c = self.odometry.get(sid)
             # a missing surface (no overlap) still chains the submaps, weakly

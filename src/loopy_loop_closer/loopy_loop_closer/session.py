@@ -178,6 +178,28 @@ class LoopCloserSession:
         R = predicted[:3, :3].T @ T_st[:3, :3]
         return rotation_angle_deg(R)
 
+    def _chain_placement(self, loops: list[Constraint]) -> dict[int, np.ndarray]:
+        """Start poses for the pose graph: each later submap chain moved as a whole by its best loop (highest
+        fitness) to an earlier chain, so that the loop holds at the start. From the identity, a chain that
+        starts wherever tracking was lost disagrees with the loop that joins it by metres, and the line process
+        would prune that loop. Chain 0 and chains without such a loop start at the identity."""
+        chain = {sid: self.chain(sid) for sid in self.graph.nodes()}
+        placed: dict[int, np.ndarray] = {0: np.eye(4)}
+        for j in sorted(set(chain.values()) - {0}):
+            best = None
+            for c in loops:
+                a, b = chain.get(c.source), chain.get(c.target)
+                other = b if a == j else a if b == j else None
+                if other is not None and other != j and other in placed and (best is None or c.fitness > best.fitness):
+                    best = c
+            if best is None:
+                continue
+            if chain[best.source] == j:           # C_s = C_t T_st, chain j at the identity so far
+                placed[j] = placed[chain[best.target]] @ best.transformation
+            else:
+                placed[j] = placed[chain[best.source]] @ np.linalg.inv(best.transformation)
+        return {sid: placed[c] for sid, c in chain.items() if c in placed and c}
+
     def _joined(self, a: int, b: int) -> bool:
         """An accepted loop links the chains of submaps ``a`` and ``b``."""
         chains = {self.chain(a), self.chain(b)}
@@ -189,7 +211,7 @@ class LoopCloserSession:
         if self.cfg.prefilter:
             loops = prefilter(loops, self.cfg.sigma_min, self.cfg.f_min)
         t0 = time.monotonic()
-        self.result = self.graph.optimize(loops)
+        self.result = self.graph.optimize(loops, self._chain_placement(loops))
         self.stats.pgo_s.append(time.monotonic() - t0)
         self.stats.pgo_runs += 1
         self.stats.loops_accepted = len(self.result.accepted)
