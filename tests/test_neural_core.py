@@ -108,9 +108,11 @@ def test_tracking_converges_from_perturbed_start(scene, mapped):
 
 
 def test_levenberg_marquardt_closes_most_of_a_perturbed_start_in_ten_iterations(scene, mapped):
-    """The LM solver from the same start, 10 iterations: measured 7.71 mm / 0.755 deg on this (one-thread)
-    fixture, 5.5 to 6.3 mm / 0.45 to 0.53 deg on three two-thread maps of it, so it does not yet meet the
-    5 mm / 0.5 deg Adam meets in 100 iterations (issue 10's target for it); this guards what it does reach."""
+    """The LM solver from the same start, 10 iterations (two step doublings, the default): measured 8.29 mm /
+    0.029 deg on this (one-thread) fixture as the CI machine maps it (without doublings 12.49 mm / 0.40 deg,
+    unconverged; 7.71 mm / 0.755 deg on the machine before), so it does not yet meet the 5 mm / 0.5 deg
+    Adam meets in 100 iterations (issue 10's target for it); this guards what it does reach
+    (docs/deviations.md 18)."""
     cfg, m = mapped
     f, T0, T_true = perturbed_start(scene, cfg)
     cfg.tracking.solver, cfg.tracking.iters, cfg.tracking.pixels, cfg.tracking.pixel_sampling = \
