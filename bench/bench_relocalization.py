@@ -45,16 +45,20 @@ def main(argv=None) -> int:
     ap.add_argument('bag', nargs='?', default=str(ROOT / 'bags' / 'synthetic_room_loop'))
     ap.add_argument('--out', default='/tmp/bench_relocalization')
     ap.add_argument('--faults', nargs='*', default=['covered', 'kidnap'])
+    ap.add_argument('--reuse-clean', action='store_true', help="keep OUT/clean from an earlier run of this code")
     a = ap.parse_args(argv)
     out = Path(a.out)
     shutil.rmtree(out / 'bags', ignore_errors=True)
-    write_fault_bags(a.bag, out / 'bags', only=['clean', *a.faults])
+    write_fault_bags(a.bag, out / 'bags', only=['clean', *a.faults])      # the same bags each time
     gt_stamps, gt_poses = read_ground_truth(a.bag)
     rows = {}
     for name in ['clean', *a.faults]:
         bag = out / 'bags' / name
         spec = json.loads((bag / 'fault.json').read_text())
         run = out / name
+        if name == 'clean' and a.reuse_clean and (run / 'metrics.json').exists():
+            rows[name] = (spec, json.loads((run / 'metrics.json').read_text()))
+            continue
         shutil.rmtree(run, ignore_errors=True)
         m = run_offline(str(bag), run, 'cpu', loop_closure=True, finalize=False, render_every=0,
                         log=lambda *_: None)

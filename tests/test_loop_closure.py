@@ -142,9 +142,10 @@ def test_pgo_rejects_a_wrong_loop_edge_and_recovers_the_true_corrections():
 
 def test_a_submap_chain_started_after_a_tracking_loss_is_joined_by_its_loop():
     """Submaps 0-1 and 2-3 are two chains (tracking lost before 2, which started where 1 ended): 2 gets no
-    odometry edge, the loop 3 -> 0 is not judged by a rotation nothing predicts, and the pose graph starts
-    chain 1 where that loop puts it, so the line process keeps the loop and both chains land in one map.
-    From the identity the same loop disagrees by 90 degrees and 2 m and is pruned."""
+    odometry edge, and the loops 3 -> 0 and 2 -> 1 are not judged by a rotation nothing predicts. One loop
+    alone does not place a chain (from the identity it disagrees by 90 degrees and 2 m and is pruned); with a
+    second that agrees, the pose graph starts chain 1 where they put it, the line process keeps both and the
+    chains land in one map."""
     from loopy_loop_closer.session import LoopCloserSession, SubmapRecord
     from loopy_msgs_py.slam_config import LoopClosureConfig
     s = LoopCloserSession(LoopClosureConfig(), Vocabulary.load(str(DEFAULT_VOCABULARY)))
@@ -157,10 +158,15 @@ def test_a_submap_chain_started_after_a_tracking_loss_is_joined_by_its_loop():
     loop = Constraint(3, 0, D, strong, 0.6, 0.01)
     assert [s.chain(k) for k in range(4)] == [0, 0, 1, 1]
     assert s.rotation_disagreement(3, 0, D) == 0.0        # no accepted loop joins the chains yet
-    assert not s.graph.optimize([loop]).accepted          # from the identity: pruned
     s.graph.add_loop(loop)
+    s.optimize()
+    assert not s.result.accepted and not s._chain_placement([loop])          # one loop: not placed, pruned
+    wrong = Constraint(3, 1, pose((-1.0, 3.0, 0.0), (0, 0, 160)), strong, 0.7, 0.01)   # a mis-registration
+    assert not s._chain_placement([loop, wrong])
+    second = Constraint(2, 1, D, strong, 0.5, 0.01)
+    s.graph.add_loop(second)
     corrections = s.optimize()
-    assert s.result.accepted == [loop]
+    assert sorted((c.source, c.target) for c in s.result.accepted) == [(2, 1), (3, 0)]
     for sid in (2, 3):
         np.testing.assert_allclose(corrections[sid], D, atol=1e-3)
     for sid in (0, 1):

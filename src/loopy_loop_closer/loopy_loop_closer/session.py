@@ -31,6 +31,12 @@ from .vocabulary import Vocabulary
 
 
 COARSE_ROTATION_MARGIN_DEG = 10.0   # how far ICP might still turn a RANSAC result (it moves a few degrees)
+CHAIN_AGREEMENT_M, CHAIN_AGREEMENT_DEG = 0.1, 5.0   # two loops agree on where a submap chain lies
+
+
+def _agree(A: np.ndarray, B: np.ndarray) -> bool:
+    D = np.linalg.inv(A) @ B
+    return bool(np.linalg.norm(D[:3, 3]) < CHAIN_AGREEMENT_M and rotation_angle_deg(D[:3, :3]) < CHAIN_AGREEMENT_DEG)
 
 
 @dataclass
@@ -77,8 +83,8 @@ class LoopCloserSession:
     # --- frames ------------------------------------------------------------------------------------------
     def add_frame(self, submap_id: int, T_local: np.ndarray, rgb: np.ndarray, depth: np.ndarray,
                   intr: Intrinsics, chain_start: bool = False) -> None:
-        """``chain_start``: the frame starts a new submap chain (tracking was lost and did not relocalize), so
-        its submap has no odometry edge to the one before, only the weak chaining of the pose graph."""
+        """``chain_start``: the frame starts a submap after a tracking loss (relocalized, or a new chain), so
+        that submap has no odometry edge to the one before, only the weak chaining of the pose graph."""
         if submap_id in self.submaps and self.submaps[submap_id].surface is None:
             return                                  # restored from disk as complete
         if self.active is None or submap_id > self.active:
@@ -164,7 +170,7 @@ class LoopCloserSession:
         return self.optimize()
 
     def chain(self, sid: int) -> int:
-        """Which submap chain ``sid`` belongs to (0 until tracking once failed to relocalize)."""
+        """Which submap chain ``sid`` belongs to: submaps linked by odometry (0 until a tracking loss)."""
         return sum(1 for k, rec in list(self.submaps.items()) if rec.chain_start and k <= sid)
 
     def rotation_disagreement(self, source: int, target: int, T_st: np.ndarray) -> float:
@@ -179,25 +185,26 @@ class LoopCloserSession:
         return rotation_angle_deg(R)
 
     def _chain_placement(self, loops: list[Constraint]) -> dict[int, np.ndarray]:
-        """Start poses for the pose graph: each later submap chain moved as a whole by its best loop (highest
-        fitness) to an earlier chain, so that the loop holds at the start. From the identity, a chain that
-        starts wherever tracking was lost disagrees with the loop that joins it by metres, and the line process
-        would prune that loop. Chain 0 and chains without such a loop start at the identity."""
+        """Start poses for the pose graph: each later submap chain moved as a whole to where its loops to an
+        earlier chain put it, so that they hold at the start. From the identity, a chain that starts wherever
+        tracking was lost disagrees with the loops that join it by metres, and the line process would prune
+        them. Nothing predicts such a loop, so one alone is not trusted (on the kidnapped bundled bag the only
+        one was a mis-registration, turned 164 degrees): the placement needs a second loop, between other
+        submaps, that agrees with it (CHAIN_AGREEMENT_M, CHAIN_AGREEMENT_DEG); of those, the best placed by
+        fitness. Chain 0 and chains without it start at the identity."""
         chain = {sid: self.chain(sid) for sid in self.graph.nodes()}
         placed: dict[int, np.ndarray] = {0: np.eye(4)}
         for j in sorted(set(chain.values()) - {0}):
-            best = None
+            offers = []                              # (fitness, the placement one loop implies, its submap pair)
             for c in loops:
                 a, b = chain.get(c.source), chain.get(c.target)
-                other = b if a == j else a if b == j else None
-                if other is not None and other != j and other in placed and (best is None or c.fitness > best.fitness):
-                    best = c
-            if best is None:
-                continue
-            if chain[best.source] == j:           # C_s = C_t T_st, chain j at the identity so far
-                placed[j] = placed[chain[best.target]] @ best.transformation
-            else:
-                placed[j] = placed[chain[best.source]] @ np.linalg.inv(best.transformation)
+                if a == j and b in placed and b != j:         # C_s = C_t T_st, chain j at the identity so far
+                    offers.append((c.fitness, placed[b] @ c.transformation, (c.source, c.target)))
+                elif b == j and a in placed and a != j:
+                    offers.append((c.fitness, placed[a] @ np.linalg.inv(c.transformation), (c.source, c.target)))
+            agreed = [o for o in offers if any(set(p[2]) != set(o[2]) and _agree(o[1], p[1]) for p in offers)]
+            if agreed:
+                placed[j] = max(agreed, key=lambda o: o[0])[1]
         return {sid: placed[c] for sid, c in chain.items() if c in placed and c}
 
     def _joined(self, a: int, b: int) -> bool:

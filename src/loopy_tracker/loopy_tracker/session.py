@@ -48,7 +48,7 @@ class TrackedFrame:
     track_s: float = 0.0        # seconds the guess and the solver took
     covariance: np.ndarray | None = None  # 6x6 over (rotation, translation) increments in the local frame
     status: str = 'tracking'    # 'tracking', 'relocalized', 'new_chain' or 'lost' (a lost frame has no pose)
-    chain_start: bool = False   # the first frame of a new submap chain, not linked to the one before
+    chain_start: bool = False   # starts a submap not linked by odometry to the one before (after a loss)
 
     @property
     def lost(self) -> bool:
@@ -174,10 +174,15 @@ class TrackingSession:
             self.keyframes.add(k, rgb_u8, depth_m, intr)
         return self._append(k, stamp_ns, T, tracked, loss, valid, iters, fallback, t0, cov)
 
-    def _append(self, k, stamp_ns, T, tracked, loss, valid, iters, fallback, t0, cov, status='tracking',
-                chain_start=False) -> TrackedFrame:
+    def _append(self, k, stamp_ns, T, tracked, loss, valid, iters, fallback, t0, cov,
+                status='tracking') -> TrackedFrame:
+        """A frame with its pose. A submap that a relocalized frame or a new chain starts is not linked to
+        the one before by odometry (``chain_start``): the pose jumped, by the drift that relocalization
+        removed or by the unknown motion of a new chain, so only loop closures may place it."""
         self.local_poses.append(T)
-        new_submap = k == 0 or chain_start or needs_new_submap(T, self.keyframe_local, self.theta, self.sigma)
+        new_submap = k == 0 or status == 'new_chain' or needs_new_submap(T, self.keyframe_local, self.theta,
+                                                                         self.sigma)
+        chain_start = new_submap and status in ('relocalized', 'new_chain')
         if new_submap:
             self.submap_id += 1
             self.keyframe_local = T.copy()
@@ -226,7 +231,7 @@ class TrackingSession:
                 self.keyframes.add(k, rgb_u8, depth_m, intr)
                 return self._append(k, stamp_ns, T, False, float('nan'), 0, 0,
                                     f'new chain after {loss.frames} lost frames', t0,
-                                    np.eye(6) * UNKNOWN_POSE_STD ** 2, 'new_chain', chain_start=True)
+                                    np.eye(6) * UNKNOWN_POSE_STD ** 2, 'new_chain')
         self.frames_lost += 1
         loss.frames += 1
         last = self.frames[-1]
