@@ -83,8 +83,8 @@ class LoopCloserSession:
     # --- frames ------------------------------------------------------------------------------------------
     def add_frame(self, submap_id: int, T_local: np.ndarray, rgb: np.ndarray, depth: np.ndarray,
                   intr: Intrinsics, chain_start: bool = False) -> None:
-        """``chain_start``: the frame starts a submap after a tracking loss (relocalized, or a new chain), so
-        that submap has no odometry edge to the one before, only the weak chaining of the pose graph."""
+        """``chain_start``: the frame starts a new submap chain (tracking was lost and did not relocalize), so
+        its submap has no odometry edge to the one before, only the weak chaining of the pose graph."""
         if submap_id in self.submaps and self.submaps[submap_id].surface is None:
             return                                  # restored from disk as complete
         if self.active is None or submap_id > self.active:

@@ -48,7 +48,7 @@ class TrackedFrame:
     track_s: float = 0.0        # seconds the guess and the solver took
     covariance: np.ndarray | None = None  # 6x6 over (rotation, translation) increments in the local frame
     status: str = 'tracking'    # 'tracking', 'relocalized', 'new_chain' or 'lost' (a lost frame has no pose)
-    chain_start: bool = False   # starts a submap not linked by odometry to the one before (after a loss)
+    chain_start: bool = False   # starts a new chain's submap, not linked by odometry to the one before
 
     @property
     def lost(self) -> bool:
@@ -176,13 +176,14 @@ class TrackingSession:
 
     def _append(self, k, stamp_ns, T, tracked, loss, valid, iters, fallback, t0, cov,
                 status='tracking') -> TrackedFrame:
-        """A frame with its pose. A submap that a relocalized frame or a new chain starts is not linked to
-        the one before by odometry (``chain_start``): the pose jumped, by the drift that relocalization
-        removed or by the unknown motion of a new chain, so only loop closures may place it."""
+        """A frame with its pose. A new chain's submap is not linked to the one before by odometry
+        (``chain_start``): the motion between them is unknown, so only loop closures may place it. A submap a
+        relocalized frame starts stays linked: unlinked, the covered bundled bag's frames after the fault
+        ended 11.1 cm off (ATE, the whole trajectory aligned) against 8.7 cm linked (bench_relocalization)."""
         self.local_poses.append(T)
         new_submap = k == 0 or status == 'new_chain' or needs_new_submap(T, self.keyframe_local, self.theta,
                                                                          self.sigma)
-        chain_start = new_submap and status in ('relocalized', 'new_chain')
+        chain_start = status == 'new_chain'
         if new_submap:
             self.submap_id += 1
             self.keyframe_local = T.copy()

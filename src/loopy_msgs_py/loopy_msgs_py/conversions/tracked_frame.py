@@ -3,9 +3,8 @@
 A PointCloud2 of one point in the frame ``submap_<id>`` (the submap the frame belongs to; a viewer shows it as
 the camera centre): ``x, y, z, qx, qy, qz, qw`` (FLOAT64) are T_submap<-camera; ``index`` (UINT32) is the
 tracker's frame count; ``new_submap``, ``mapping`` and ``keyframe`` (UINT8, 0 or 1) are its mapping-schedule
-decision; ``chain_start`` (UINT8) marks, after a tracking loss, the first frame of a submap the relocalized
-frame or a new chain starts (the pose jumped: the submap is not linked to the one before by odometry;
-optional, 0 when absent). The mapper follows that
+decision; ``chain_start`` (UINT8) marks the first frame of a new submap chain (tracking lost and not
+relocalized: its submap is not linked to the one before by odometry; optional, 0 when absent). The mapper follows that
 decision instead of running a schedule of its own, so the two sides cannot disagree (a frame the mapper misses
 shifts nothing).
 """
