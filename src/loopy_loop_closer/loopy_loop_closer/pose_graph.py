@@ -1,7 +1,7 @@
 """Robust pose graph optimization over submap corrections (paper Eq. 5, Choi et al. 2015).
 
 Nodes are the corrections T_s (submap frame -> map), initialised to the identity at every run (a submap chain
-started after a tracking loss is placed by its first loop, see LoopCloserSession); odometry
+started after a tracking loss starts where two agreeing loops put it, see LoopCloserSession); odometry
 edges are identity constraints between consecutive submaps (a new submap starts in its predecessor's
 frame); loop edges are registrations T_st. Open3D's global optimization (Levenberg-Marquardt with a line
 process) runs both stages of the paper: loops whose line-process weight falls below l_min are pruned

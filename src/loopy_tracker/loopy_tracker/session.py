@@ -149,7 +149,7 @@ class TrackingSession:
             return self._recover(rgb_u8, depth_m, intr, stamp_ns, t0)
         guess = self.prior.guess(rgb_u8, depth_m, intr, self.local_poses, external_motion)
         self.external_frames += external_motion is not None
-        reason = self._loss_reason(depth_m, intr) if k and self.cfg.tracking.relocalization else ''
+        reason = self._loss_reason(depth_m) if k and self.cfg.tracking.relocalization else ''
         if reason:
             self.prior.lose()
             self.loss = Loss(reason)
@@ -193,7 +193,7 @@ class TrackingSession:
         self.frames.append(f)
         return f
 
-    def _loss_reason(self, depth_m: np.ndarray, intr: Intrinsics) -> str:
+    def _loss_reason(self, depth_m: np.ndarray) -> str:
         """Why this frame cannot be tracked ('' when it can): too little depth, or no measured motion (the
         frame-to-frame odometry and the model alignment both failed, or the odometry alone without a model)."""
         if not self._has_depth(depth_m):
