@@ -417,6 +417,7 @@ class TrackerNode(Node):
         if f.status != 'tracking':
             self.get_logger().warning(f'frame {f.index}: {f.fallback}')
             self.diagnostics.publish()
+            self.last_base = None          # the pose jumped: no twist from a difference across the loss
         if self.checkpoint is not None:
             self.writes.attempt(f'the checkpoint to {self.checkpoint.root}', self.checkpoint.append, f, rgb, depth, intr)
         self.t_track += time.monotonic() - t0
