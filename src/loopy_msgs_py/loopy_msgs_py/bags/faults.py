@@ -234,12 +234,13 @@ def _kidnap(src: Source):
     n = round(KIDNAP_S * 1e9 / src.dt)
     at = round(len(src.frames) * KIDNAP_AT)
     window = list(range(at, min(at + n, len(src.frames) - 1)))
-    emits = [e for k, e in enumerate(src.clean()) if k not in set(window)]
+    cut = set(window)
+    emits = [e for k, e in enumerate(src.clean()) if k not in cut]
     return FaultSpec('kidnap', f'{len(window)} frames ({KIDNAP_S:g} s) cut out: the camera reappears elsewhere',
                      'lost', frames=window), emits
 
 
-# tracking loss (issue: relocalization), written only when named: the fault suite's ATE rule does not hold
+# tracking loss and relocalization, written only when named: the fault suite's 1 cm ATE rule does not hold
 LOSSES = {'covered': _covered, 'kidnap': _kidnap}
 
 
