@@ -16,7 +16,6 @@ import shutil
 import sys
 from pathlib import Path
 
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 for pkg in ('loopy_msgs_py', 'loopy_tracker', 'loopy_mapper', 'loopy_loop_closer'):
@@ -25,19 +24,13 @@ for pkg in ('loopy_msgs_py', 'loopy_tracker', 'loopy_mapper', 'loopy_loop_closer
 from loopy_msgs_py.bags.bag_io import read_ground_truth  # noqa: E402
 from loopy_msgs_py.bags.faults import write_fault_bags  # noqa: E402
 from loopy_msgs_py.evaluation.trajectory_metrics import evaluate_trajectory, read_tum_trajectory  # noqa: E402
-from loopy_msgs_py.time_sync import match_sorted  # noqa: E402
 from loopy_tracker.offline import run_offline  # noqa: E402
 
 
 def ate_after(run: Path, gt, after_s: float) -> tuple[float, float]:
     """(ATE of the whole trajectory, RMSE of the errors of the frames stamped after ``after_s``)."""
-    stamps, poses = read_tum_trajectory(run / 'trajectory.txt')
-    rep = evaluate_trajectory(stamps, poses, *gt)
-    ie, ig = np.array(match_sorted(stamps, gt[0], 0.02)).T       # the pairs evaluate_trajectory aligned
-    T = rep.alignment
-    err = np.linalg.norm(poses[ie, :3, 3] @ T[:3, :3].T + T[:3, 3] - gt[1][ig, :3, 3], axis=1)
-    late = err[np.asarray(stamps)[ie] > after_s]
-    return rep.ate_rmse_m, float(np.sqrt(np.mean(late ** 2))) if len(late) else float('nan')
+    rep = evaluate_trajectory(*read_tum_trajectory(run / 'trajectory.txt'), *gt)
+    return rep.ate_rmse_m, rep.rmse_after(after_s)
 
 
 def main(argv=None) -> int:

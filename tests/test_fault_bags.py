@@ -145,13 +145,8 @@ def test_graph_survives_every_fault_bag(fault_bags, clean_bag, tmp_path):
 
 def ate_after(out, bag, after_ns):
     """The whole trajectory aligned to the ground truth; the RMSE of the errors of its poses after ``after_ns``."""
-    from loopy_msgs_py.time_sync import match_sorted
-    gs, gp = read_ground_truth(bag)
-    es, ep = read_tum_trajectory(out / 'trajectory.txt')
-    T = evaluate_trajectory(es, ep, gs, gp).alignment
-    ie, ig = np.array(match_sorted(es, gs, 0.02)).T
-    err = np.linalg.norm(ep[ie, :3, 3] @ T[:3, :3].T + T[:3, 3] - gp[ig, :3, 3], axis=1)
-    return float(np.sqrt(np.mean(err[np.asarray(es)[ie] * 1e9 > after_ns] ** 2)))
+    rep = evaluate_trajectory(*read_tum_trajectory(out / 'trajectory.txt'), *read_ground_truth(bag))
+    return rep.rmse_after(after_ns * 1e-9)
 
 
 @pytest.mark.slow

@@ -70,6 +70,12 @@ class TrajectoryReport:
     gt_positions: np.ndarray      # (M, 3)
     sim3_scale: float = 1.0       # the scale a similarity alignment needs (1 = no scale bias)
     ate_rmse_sim3_m: float = float('nan')
+    est_stamps: np.ndarray | None = None  # (M,) the stamps of the matched estimated poses, as ``errors``
+
+    def rmse_after(self, t_s: float) -> float:
+        """RMSE of the errors (the whole trajectory aligned) of the poses stamped after ``t_s`` (NaN if none)."""
+        late = self.errors[self.est_stamps > t_s]
+        return float(np.sqrt(np.mean(late ** 2))) if len(late) else float('nan')
 
     def to_dict(self) -> dict:
         return {'ate_rmse_m': self.ate_rmse_m, 'sim3_scale': self.sim3_scale, 'ate_rmse_sim3_m': self.ate_rmse_sim3_m,
@@ -101,4 +107,5 @@ def evaluate_trajectory(est_stamps, est_poses, gt_stamps, gt_poses, max_dt: floa
         rel_r.append(rotation_angle_deg(delta))
     rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if len(v) else float('nan')  # noqa: E731
     return TrajectoryReport(rms(err), float(err.mean()), float(err.max()), rms(rel_t), rms(rel_r),
-                            len(pairs), T, err, aligned, G[:, :3, 3], scale, rms(err_s))
+                            len(pairs), T, err, aligned, G[:, :3, 3], scale, rms(err_s),
+                            np.asarray(est_stamps, float)[ie])
