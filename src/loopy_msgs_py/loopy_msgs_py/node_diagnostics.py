@@ -13,6 +13,15 @@ OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.E
 StatusFn = Callable[[], tuple[bytes, str, dict]]
 
 
+def diagnostic_array(name: str, level: bytes, message: str, values: dict, stamp, frame_id: str = '') -> DiagnosticArray:
+    """One DiagnosticStatus in an array stamped ``stamp``, its values as strings."""
+    msg = DiagnosticArray()
+    msg.header.stamp, msg.header.frame_id = stamp, frame_id
+    msg.status = [DiagnosticStatus(level=level, name=name, message=message, hardware_id='loopy',
+                                   values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])]
+    return msg
+
+
 class NodeDiagnostics:
     def __init__(self, node, task: str, status: StatusFn, period_s: float = 1.0):
         self.node, self.status = node, status
@@ -22,8 +31,4 @@ class NodeDiagnostics:
 
     def publish(self) -> None:
         level, message, values = self.status()
-        msg = DiagnosticArray()
-        msg.header.stamp = self.node.get_clock().now().to_msg()
-        msg.status = [DiagnosticStatus(level=level, name=self.name, message=message, hardware_id='loopy',
-                                       values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])]
-        self.pub.publish(msg)
+        self.pub.publish(diagnostic_array(self.name, level, message, values, self.node.get_clock().now().to_msg()))

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path as PathMsg
 from rclpy.node import Node
@@ -41,7 +41,7 @@ from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
 from loopy_msgs_py.frames import (DEFAULT_BASE_TO_CAMERA, base_pose, camera_start_pose, extrinsic, twist,
                                   world_covariance_to_base)
 from loopy_msgs_py.graph_reset import offer_graph_reset
-from loopy_msgs_py.node_diagnostics import ERROR, OK, WARN, NodeDiagnostics
+from loopy_msgs_py.node_diagnostics import ERROR, OK, WARN, NodeDiagnostics, diagnostic_array
 from loopy_msgs_py.node_runtime import declare, parameters_dict, run_node, settle_parameters
 from loopy_msgs_py.output_files import WriteFailures, write_text
 from loopy_msgs_py.rgbd_input import RGBDInput
@@ -462,16 +462,13 @@ class TrackerNode(Node):
         level = {'tracking': OK, 'lost': ERROR}.get(f.status, WARN)
         values = {'status': f.status, 'frame': f.index, 'submap': f.submap_id, 'fallback': f.fallback,
                   'frames_lost': self.session.frames_lost, 'chain_start': int(f.chain_start)}
-        msg = DiagnosticArray()
-        msg.header.stamp, msg.header.frame_id = stamp, self.map_frame
-        msg.status = [DiagnosticStatus(level=level, name=f'{self.get_name()}: tracking', message=f.status,
-                                       hardware_id='loopy', values=[KeyValue(key=k, value=str(v))
-                                                                    for k, v in values.items()])]
-        self.status_pub.publish(msg)
+        self.status_pub.publish(diagnostic_array(self.diagnostics.name, level, f.status, values, stamp,
+                                                 self.map_frame))
 
     def finish(self) -> None:
         frames = self.session.frames
-        self.get_logger().info(f'{len(frames)} frames tracked, {self.session.frames_lost} lost, {self.dropped} dropped, '
+        self.get_logger().info(f'{len(frames)} frames tracked, {self.session.frames_lost} lost, '
+                               f'{self.dropped} dropped, '
                                f'{self.input.rejected} rejected, {self.session.prior.odometry_failures} '
                                f'odometry failures, {self.session.prior.model_failures} model alignment failures')
         if self.output_dir and frames:
