@@ -181,10 +181,10 @@ def test_graph_recovers_from_a_covered_or_kidnapped_camera(tmp_path):
         table[name].update(ate_after_cm=round(100 * ate, 2), clean_ate_after_cm=round(100 * ref, 2))
         print(name, json.dumps(table[name]))
         assert m['nodes_missing'] == [] and not any(m.get('respawns', {}).values()), m
-        assert log.count('tracking lost at frame') == m['relocalizations'] + m['submap_chains'] - 1 >= 1, name
+        assert log.count('tracking lost at frame') == m['submap_chains'] - 1 >= 1, name     # a chain per loss
         assert m['frames_in'] == m['frames_tracked'] + m['frames_lost'] + m.get('frames_rejected', 0), m
         if name == 'covered':
-            assert m['relocalizations'] >= 1 and m['submap_chains'] == 1, m
+            assert m['relocalizations'] >= 1 and m['submap_chains'] == 1 + m['relocalizations'], m
             assert m['frames_rejected_by_reason'] == {'no_valid_depth': len(side['frames'])}, m
         else:
             assert m['submap_chains'] == 2 and m['frames_lost'] == 15, m

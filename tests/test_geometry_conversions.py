@@ -176,10 +176,17 @@ def test_tracked_frame_record_carries_pose_submap_and_schedule():
     assert not back.chain_start
     chain = tf.msg_to_record(tf.record_to_msg(tf.TrackedFrameRecord(5, 3, np.eye(4), FrameSchedule(7, True, True, False),
                                                                      chain_start=True)))
-    assert chain.chain_start and chain.schedule.new_submap
-    older = pc.cloud_to_structured(msg)       # a record written before chain_start existed still reads
-    older = pc.structured_to_cloud(older[[n for n in older.dtype.names if n != 'chain_start']], 'submap_12')
-    assert not tf.msg_to_record(older).chain_start
+    assert chain.chain_start and chain.schedule.new_submap and chain.link_submap == -1 and chain.link_T is None
+    link = random_pose(4)
+    linked = tf.msg_to_record(tf.record_to_msg(tf.TrackedFrameRecord(5, 3, np.eye(4), FrameSchedule(7, True, True, False),
+                                                                      True, 1, link)))
+    assert linked.link_submap == 1
+    np.testing.assert_allclose(linked.link_T, link, atol=1e-12)
+    older = pc.cloud_to_structured(msg)       # a record written before chain_start and links existed still reads
+    older = pc.structured_to_cloud(older[[n for n in older.dtype.names if n in tf._POSE or n in
+                                          ('index', 'new_submap', 'mapping', 'keyframe')]], 'submap_12')
+    back = tf.msg_to_record(older)
+    assert not back.chain_start and back.link_submap == -1 and back.link_T is None
     for frame in ('map', 'submap_x', 'submap_'):
         msg.header.frame_id = frame
         with pytest.raises(ValueError, match='submap_<id>'):

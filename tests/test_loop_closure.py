@@ -110,6 +110,31 @@ def test_a_loop_whose_ransac_rotation_disagrees_with_the_estimate_skips_icp(room
     assert session.stats.loops_implausible == 1 and session.stats.loops_registered == 0
 
 
+def test_a_place_link_is_refined_by_icp_from_the_trackers_pose_and_places_its_chain(room):
+    """A place link (the tracker's registration of a frame of submap 5 against a keyframe of submap 0, here 5 cm
+    / 2 deg off the truth) becomes a loop edge by ICP from it, without RANSAC, and is trusted alone to place submap 5's
+    chain; a link that ICP cannot bring near its hint (50 cm and 25 deg off) gives no edge."""
+    from loopy_loop_closer.session import LoopCloserSession, SubmapRecord
+    from loopy_msgs_py.slam_config import LoopClosureConfig
+    rend, P, intr = room
+    session = LoopCloserSession(LoopClosureConfig(), Vocabulary.load(DEFAULT_VOCABULARY))
+    drift = pose((0.12, -0.04, 0.08), (1.0, 4.0, -2.0))
+    for sid, cloud in ((5, surface(rend, intr, P[0:12:4])), (0, surface(rend, intr, P[4:16:4], drift))):
+        session.submaps[sid] = SubmapRecord(sid, np.eye(4), None, cloud, chain_start=sid == 5)
+    hint = drift @ pose((0.03, 0.04, -0.01), (1.5, -1.0, 0.5))
+    kind, c, _ = session._register(5, 0, 'link', hint)
+    assert kind == 'link' and c is not None
+    err = np.linalg.inv(drift) @ c.transformation
+    assert np.linalg.norm(err[:3, 3]) < 0.02 and np.degrees(Rotation.from_matrix(err[:3, :3]).magnitude()) < 1.0
+    _, wrong, _ = session._register(5, 0, 'link', drift @ pose((0.5, 0.0, 0.0), (0, 25, 0)))
+    assert wrong is None
+    session.pending.append(session.pool.submit(lambda: (kind, c, 0.0)))
+    corrections = session.poll(wait=True)
+    assert session.stats.links_registered == 1 and session.linked_pairs == {(5, 0)}
+    assert session._chain_placement(session.graph.loops)        # one confirmed link places the chain
+    np.testing.assert_allclose(corrections[5], corrections[0] @ c.transformation, atol=1e-3)      # C_s = C_t T_st
+
+
 def constraint(s, t, T, fitness=0.5, weight=1000.0):
     return Constraint(s, t, T, np.eye(6) * weight, fitness, 0.01)
 

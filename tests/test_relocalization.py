@@ -47,8 +47,10 @@ def run(fr, indices, cfg=None):
 def test_a_camera_back_at_a_mapped_place_is_relocalized_into_the_same_map(bag):
     """Frames 0-15, then (the lens covered meanwhile) 285-299: the first frames after the gap have no odometry
     to the last one and are lost until one is relocalized (measured: 3 lost, then 68 inliers against frame 0);
-    it resumes at the true pose relative to the start within the PnP's and the model's accuracy (measured 4.2
-    to 6.0 cm), and tracking goes on from it (3.4 to 5.3 cm; the odometry itself is 4.3 cm off at frame 15)."""
+    it resumes at the true pose relative to the start within the refined registration's and the model's
+    accuracy, and tracking goes on from it (the odometry itself is 4.3 cm off at frame 15). The relocalized
+    frame starts a submap chain (its motion from the frame before the loss is unknown) and carries a place
+    link into frame 0's submap for the loop closer."""
     fr, gt = bag
     s, out = run(fr, [*range(16), *range(285, 300)])
     after = [(k, f) for k, f in out if k >= 285]
@@ -61,6 +63,32 @@ def test_a_camera_back_at_a_mapped_place_is_relocalized_into_the_same_map(bag):
     errors = [relative_error_m(T0, f.T_local, gt[0], gt[k]) for k, f in after[first:]]
     assert errors[0] < 0.08 and max(errors[1:]) < 0.07, errors
     assert len(s.frames) == 16 + len(after) - first          # a lost frame has no pose
+    reloc = after[first][1]
+    assert reloc.chain_start and reloc.new_submap and reloc.link is not None
+    assert reloc.link.submap_id == s.frames[0].submap_id
+    assert reloc.link.keyframe == 0 and relative_error_m(T0, reloc.link.T_submap_cam, gt[0], gt[after[first][0]]) < 0.01
+
+
+def test_a_new_chain_links_itself_to_the_earlier_chain_where_the_camera_sees_it_again(bag):
+    """Frames 0-10, then 270-299 (kidnapped to a place frames 0-10 do not show): after 5 lost frames a new
+    chain starts at 275; from about frame 289 the camera sees frame 0's place again, and the tracker links the
+    chain's submaps to it (one link per submap, every 5th frame tried): PnP against the keyframes, refined by
+    the RGB-D odometry against the keyframe (measured 0.3 and 0.6 mm off; PnP alone 5 to 19 cm). The link is
+    where the keyframe's tracked pose and that registration put the camera, so it is judged against them."""
+    fr, gt = bag
+    cfg = load_preset('cpu')
+    cfg.tracking.new_chain_after = 5
+    s, out = run(fr, [*range(11), *range(270, 300)], cfg)
+    assert [f.status for k, f in out if k >= 270][:6] == ['lost'] * 5 + ['new_chain']
+    assert not any(f.link for k, f in out if k < 270)        # the first chain has the loop closer's BoW
+    links = [(k, f) for k, f in out if f.link is not None]
+    assert len(links) >= 1 and s.stats()['place_links'] == len(links)
+    assert len({f.submap_id for _, f in links}) == len(links)                 # one per submap
+    index = {id(f): k for k, f in out}
+    for k, f in links:
+        kf = s.frames[f.link.keyframe]
+        assert k >= 280 and f.link.submap_id == kf.submap_id == s.frames[0].submap_id
+        assert relative_error_m(kf.T_local, f.link.T_submap_cam, gt[index[id(kf)]], gt[k]) < 0.005, k
 
 
 def test_a_kidnapped_camera_starts_a_new_chain_after_the_configured_frames(bag):
@@ -83,15 +111,19 @@ def test_a_kidnapped_camera_starts_a_new_chain_after_the_configured_frames(bag):
 def test_tracker_node_reports_the_loss_and_relocalizes_on_real_dds(bag, tmp_path, ros_env, rclpy_node):  # noqa: F811
     """The same covered-camera frames through a tracker_node process: each frame's state on
     /loopy/tracking_status, one error for the loss, no pose for a lost frame, every other one tracked, the
-    loss counted in tracking_stats.json."""
+    loss counted in tracking_stats.json. /loopy/odometry stays continuous (REP-105) through the relocalization:
+    the relocalized frame's base is where the last frame before the loss left it, while /loopy/pose jumps
+    (the camera moved about 45 cm meanwhile)."""
     import json
     import time
 
     from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry
 
     from loopy_msgs_py import topics
     from loopy_msgs_py.conversions.camera_info import intrinsics_to_camera_info
     from loopy_msgs_py.conversions.image import depth_to_image, numpy_to_image
+    from loopy_msgs_py.conversions.pose import pose_to_matrix
     from loopy_msgs_py.evaluation.trajectory_metrics import read_tum_trajectory
     from test_node_input import TrackerUnderTest, stamp_of
     fr, _ = bag
@@ -99,6 +131,8 @@ def test_tracker_node_reports_the_loss_and_relocalizes_on_real_dds(bag, tmp_path
     states = []
     rclpy_node.create_subscription(DiagnosticArray, topics.TRACKING_STATUS,
                                    lambda m: states.append(m.status[0].message), 50)
+    odometry = []
+    rclpy_node.create_subscription(Odometry, topics.ODOMETRY, lambda m: odometry.append(pose_to_matrix(m.pose.pose)), 50)
     tr.info.publish(intrinsics_to_camera_info(fr[0].intrinsics))
     time.sleep(0.5)
     seq = [*range(16), *range(285, 300)]
@@ -116,3 +150,8 @@ def test_tracker_node_reports_the_loss_and_relocalizes_on_real_dds(bag, tmp_path
     stats = json.loads((tmp_path / 'tracker' / 'tracking_stats.json').read_text())
     assert (stats['frames_lost'], stats['relocalizations']) == (lost, 1), stats
     assert len(read_tum_trajectory(tmp_path / 'tracker' / 'trajectory.txt')[0]) == len(seq) - lost
+    assert len(odometry) == len(tr.poses)
+    steps = [np.linalg.norm(b[:3, 3] - a[:3, 3]) for a, b in zip(odometry, odometry[1:])]
+    jumps = [np.linalg.norm(b[:3, 3] - a[:3, 3]) for a, b in zip(tr.matrices, tr.matrices[1:])]
+    assert steps[15] < 1e-6 and jumps[15] > 0.3, (steps[15], jumps[15])
+    assert max(steps) < 0.05, steps

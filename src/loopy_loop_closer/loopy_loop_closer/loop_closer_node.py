@@ -87,7 +87,8 @@ class LoopCloserNode(Node):
     def _on_pose(self, msg: PointCloud2) -> None:
         try:
             rec = msg_to_record(msg)
-            self.poses[rec.stamp_ns] = (rec.submap_id, rec.T_local, rec.chain_start)
+            link = (rec.link_submap, rec.link_T) if rec.link_T is not None else None
+            self.poses[rec.stamp_ns] = (rec.submap_id, rec.T_local, rec.chain_start, link)
         except ValueError as exc:
             self.get_logger().error(f'tracked frame rejected ({msg.header.frame_id!r}): {exc}')
             return
@@ -96,9 +97,9 @@ class LoopCloserNode(Node):
     def _drain(self) -> None:
         for stamp in sorted(set(self.images) & set(self.poses)):
             rgb, depth, intr = self.images.pop(stamp)
-            sid, T, chain_start = self.poses.pop(stamp)
+            sid, T, chain_start, link = self.poses.pop(stamp)
             before = self.session.active
-            self.session.add_frame(sid, T, rgb, depth, intr, chain_start)
+            self.session.add_frame(sid, T, rgb, depth, intr, chain_start, link)
             if before is not None and self.session.active != before:
                 self.get_logger().info(f'submap {before} complete: {self.session.status()["pending_registrations"]} '
                                        'registrations queued')

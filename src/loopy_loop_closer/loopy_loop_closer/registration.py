@@ -67,6 +67,17 @@ def coarse_alignment(source: Surface, target: Surface, cfg: RegistrationConfig) 
     return np.asarray(coarse.transformation)
 
 
+def pull_in(source: Surface, target: Surface, start: np.ndarray, cfg: RegistrationConfig,
+            factor: float = 3.0) -> np.ndarray:
+    """Point-to-plane ICP on the downsampled surfaces with ``factor`` times the ICP distance, from a start that
+    may be farther off than refine_alignment's distance reaches (a place link's PnP pose: up to 10 cm)."""
+    coarse = REG.registration_icp(source.down, target.down, factor * cfg.icp_distance, start,
+                                  REG.TransformationEstimationPointToPlane(),
+                                  REG.ICPConvergenceCriteria(max_iteration=cfg.icp_iterations))
+    T = np.asarray(coarse.transformation)
+    return T if np.all(np.isfinite(T)) else start
+
+
 def refine_alignment(source: Surface, target: Surface, source_id: int, target_id: int, start: np.ndarray,
                      cfg: RegistrationConfig) -> Constraint | None:
     """Point-to-plane ICP on the full-resolution surfaces from ``start``, and the edge's information matrix;

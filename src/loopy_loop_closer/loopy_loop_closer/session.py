@@ -24,7 +24,7 @@ from loopy_msgs_py.slam_config import LoopClosureConfig
 
 from .place_recognition import PlaceRecognizer
 from .pose_graph import PGOResult, SubmapPoseGraph
-from .registration import (Constraint, Surface, coarse_alignment, prefilter, refine_alignment,
+from .registration import (Constraint, Surface, coarse_alignment, prefilter, pull_in, refine_alignment,
                            registrable)
 from .submap_surface import SubmapSurface
 from .vocabulary import Vocabulary
@@ -47,6 +47,7 @@ class SubmapRecord:
     cloud: o3d.geometry.PointCloud | None = None   # extracted when complete
     features: Surface | None = None                # FPFH etc., made by the first registration that needs them
     chain_start: bool = False                      # a new chain: no odometry edge to its predecessor
+    links: dict = field(default_factory=dict)      # the tracker's place links: target submap -> T_st
 
 
 @dataclass
@@ -55,6 +56,8 @@ class Stats:
     loops_registered: int = 0                  # candidates whose registration was not degenerate
     loops_implausible: int = 0                 # rotated beyond max_rotation_deg (by RANSAC already, or after ICP)
     loops_accepted: int = 0                    # loop edges kept by the prefilter and the line process
+    links_received: int = 0                    # the tracker's place links (one per submap pair)
+    links_registered: int = 0                  # of them, refined by ICP to near where the tracker put them
     pgo_runs: int = 0
     registration_s: list = field(default_factory=list)
     pgo_s: list = field(default_factory=list)
@@ -76,15 +79,18 @@ class LoopCloserSession:
         self.result: PGOResult | None = None
         self.corrections: dict[int, np.ndarray] = {}
         self.loop_pairs: set[tuple[int, int]] = set()
+        self.linked_pairs: set[tuple[int, int]] = set()  # loops from place links that ICP confirmed
         self.state_dir = state_dir
         if state_dir is not None:
             self._load_state()
 
     # --- frames ------------------------------------------------------------------------------------------
     def add_frame(self, submap_id: int, T_local: np.ndarray, rgb: np.ndarray, depth: np.ndarray,
-                  intr: Intrinsics, chain_start: bool = False) -> None:
-        """``chain_start``: the frame starts a new submap chain (tracking was lost and did not relocalize), so
-        its submap has no odometry edge to the one before, only the weak chaining of the pose graph."""
+                  intr: Intrinsics, chain_start: bool = False, link: tuple[int, np.ndarray] | None = None) -> None:
+        """``chain_start``: the frame starts a new submap chain (tracking was lost), so its submap has no
+        odometry edge to the one before, only the weak chaining of the pose graph. ``link``: (submap, T_submap<-
+        camera), where the tracker registered this frame in an earlier chain's submap; it becomes a loop edge
+        when this submap is complete."""
         if submap_id in self.submaps and self.submaps[submap_id].surface is None:
             return                                  # restored from disk as complete
         if self.active is None or submap_id > self.active:
@@ -99,7 +105,11 @@ class LoopCloserSession:
             return                                  # a late frame of a completed submap
         else:
             self.places.observe_frame(submap_id, rgb)
-        self.submaps[submap_id].surface.integrate(depth, rgb, intr, T_local)
+        rec = self.submaps[submap_id]
+        if link is not None and link[0] in self.submaps and link[0] != submap_id and link[0] not in rec.links:
+            rec.links[link[0]] = link[1] @ np.linalg.inv(T_local)
+            self.stats.links_received += 1
+        rec.surface.integrate(depth, rgb, intr, T_local)
 
     def complete(self, sid: int) -> None:
         """Submap ``sid`` will get no more frames: extract its surface and queue its registrations."""
@@ -112,6 +122,10 @@ class LoopCloserSession:
         prev = self.submaps.get(sid - 1)
         if prev is not None and prev.cloud is not None and not rec.chain_start:
             self.pending.append(self.pool.submit(self._register, sid, sid - 1, 'odometry'))
+        for target, T_st in rec.links.items():
+            if self.submaps[target].cloud is not None and (sid, target) not in self.loop_pairs:
+                self.loop_pairs.add((sid, target))
+                self.pending.append(self.pool.submit(self._register, sid, target, 'link', T_st))
         for cand in self.places.query(sid):
             if (sid, cand.match) in self.loop_pairs or self.submaps.get(cand.match) is None:
                 continue
@@ -125,15 +139,20 @@ class LoopCloserSession:
             rec.features = Surface.of(rec.cloud, self.cfg.registration.voxel)
         return rec.features
 
-    def _register(self, source: int, target: int, kind: str):
+    def _register(self, source: int, target: int, kind: str, hint: np.ndarray | None = None):
         """One edge. A loop whose RANSAC rotation already disagrees with the current estimate by more than
         max_rotation_deg + COARSE_ROTATION_MARGIN_DEG skips ICP (most of the cost): ICP refines locally and
-        would not bring it back, and poll() would reject it as implausible anyway."""
+        would not bring it back, and poll() would reject it as implausible anyway. A place link (``hint``)
+        starts ICP from the tracker's pose instead of RANSAC, and is kept only if ICP stays near it."""
         t0 = time.monotonic()
         cfg = self.cfg.registration
         src, tgt = registrable(self._surface(source), cfg), registrable(self._surface(target), cfg)
         c = None
-        if src is not None and tgt is not None:
+        if src is not None and tgt is not None and hint is not None:
+            c = refine_alignment(src, tgt, source, target, pull_in(src, tgt, hint, cfg), cfg)
+            if c is not None and not _agree(c.transformation, hint):
+                c = None
+        elif src is not None and tgt is not None:
             start = coarse_alignment(src, tgt, cfg)
             if kind == 'loop' and self.rotation_disagreement(source, target, start) > \
                     self.cfg.max_rotation_deg + COARSE_ROTATION_MARGIN_DEG:
@@ -156,6 +175,10 @@ class LoopCloserSession:
                 continue
             if kind == 'odometry':
                 self.graph.add_odometry(c)
+            elif kind == 'link':
+                self.stats.links_registered += 1
+                self.linked_pairs.add((c.source, c.target))
+                self.graph.add_loop(c)
             elif self.rotation_disagreement(c.source, c.target, c.transformation) > self.cfg.max_rotation_deg:
                 self.stats.loops_implausible += 1
                 continue
@@ -190,8 +213,9 @@ class LoopCloserSession:
         tracking was lost disagrees with the loops that join it by metres, and the line process would prune
         them. Nothing predicts such a loop, so one alone is not trusted (on the kidnapped bundled bag the only
         one was a mis-registration, turned 164 degrees): the placement needs a second loop, between other
-        submaps, that agrees with it (CHAIN_AGREEMENT_M, CHAIN_AGREEMENT_DEG); of those, the best placed by
-        fitness. Chain 0 and chains without it start at the identity."""
+        submaps, that agrees with it (CHAIN_AGREEMENT_M, CHAIN_AGREEMENT_DEG), or a place link (two methods
+        that agree: the tracker's PnP and ICP from it); of those, the best placed by fitness. Chain 0 and chains
+        without it start at the identity."""
         chain = {sid: self.chain(sid) for sid in self.graph.nodes()}
         placed: dict[int, np.ndarray] = {0: np.eye(4)}
         for j in sorted(set(chain.values()) - {0}):
@@ -202,7 +226,8 @@ class LoopCloserSession:
                     offers.append((c.fitness, placed[b] @ c.transformation, (c.source, c.target)))
                 elif b == j and a in placed and a != j:
                     offers.append((c.fitness, placed[a] @ np.linalg.inv(c.transformation), (c.source, c.target)))
-            agreed = [o for o in offers if any(set(p[2]) != set(o[2]) and _agree(o[1], p[1]) for p in offers)]
+            agreed = [o for o in offers if o[2] in self.linked_pairs or
+                      any(set(p[2]) != set(o[2]) and _agree(o[1], p[1]) for p in offers)]
             if agreed:
                 placed[j] = max(agreed, key=lambda o: o[0])[1]
         return {sid: placed[c] for sid, c in chain.items() if c in placed and c}
@@ -301,6 +326,8 @@ class LoopCloserSession:
             else:
                 self.graph.add_loop(c)
                 self.loop_pairs.add((c.source, c.target))
+                if kind == 'link':
+                    self.linked_pairs.add((c.source, c.target))
         stats = self.state_dir / 'stats.json'
         if stats.exists():
             s = json.loads(stats.read_text())

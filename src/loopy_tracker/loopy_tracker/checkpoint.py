@@ -36,7 +36,7 @@ class TrackerCheckpoint:
                   'T_local': np.asarray(f.T_local).reshape(-1).tolist(), 'new_submap': s.new_submap,
                   'mapping': s.mapping, 'keyframe': s.keyframe, 'tracked': f.tracked, 'loss': f.loss,
                   'valid_rays': f.valid_rays, 'iterations': f.iterations, 'fallback': f.fallback,
-                  'track_s': f.track_s}
+                  'track_s': f.track_s, 'chain_start': f.chain_start}
         save_frame(self.root / f'recent_{f.index:05d}.npz', rgb, depth, intr)
         (self.root / f'recent_{f.index - self.keep:05d}.npz').unlink(missing_ok=True)
         with open(self.root / FRAMES_FILE, 'a') as fh:
@@ -57,7 +57,7 @@ class TrackerCheckpoint:
             frames.append(TrackedFrame(r['index'], r['stamp_ns'], T, T, r['submap_id'],
                                        FrameSchedule(r['index'], r['new_submap'], r['mapping'], r['keyframe']),
                                        r['tracked'], r['loss'], r['valid_rays'], r['iterations'], r['fallback'],
-                                       r['track_s']))
+                                       r['track_s'], chain_start=r.get('chain_start', False)))
         recent = []
         for f in frames[-self.keep:]:
             path = self.root / f'recent_{f.index:05d}.npz'

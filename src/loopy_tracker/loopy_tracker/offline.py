@@ -105,7 +105,8 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
                 log(f'frame {k}: submap {info["submap"]}, {info["points"]} points, window {info["window"]}, '
                     f'map loss {info["loss"]:.4f}, {(time.monotonic() - t0) / (k + 1):.2f} s/frame')
         if closer is not None:
-            closer.add_frame(tf.submap_id, tf.T_local, f.rgb, f.depth, f.intrinsics, tf.chain_start)
+            link = (tf.link.submap_id, tf.link.T_submap_cam) if tf.link else None
+            closer.add_frame(tf.submap_id, tf.T_local, f.rgb, f.depth, f.intrinsics, tf.chain_start, link)
             correct(closer.poll(wait=deterministic and tf.new_submap))
         if render_every and k % render_every == 0:
             kept[k] = (f, tf.submap_id, tf.T_local)

@@ -1,11 +1,16 @@
 """Relocalization after tracking loss: a frame is registered against the keyframes tracked before, by ORB
-matches and PnP RANSAC (OpenCV), then checked against its own depth.
+matches and PnP RANSAC (OpenCV), checked against its own depth, then refined by Open3D's RGB-D odometry
+against the keyframe's image (the motion prior's method).
 
 Why ORB + PnP and not the loop closer's FPFH + RANSAC + ICP: on the bundled bag a single frame registered
 that way against a submap lands 0.46 to 6.3 m off, with fitness up to 0.74 on wrong matches, at 2 to 7 s a
 call; ORB + PnP against the right keyframe gives about 50 inliers (10 cm off before refinement), against a
 wrong one at most 8. Matching is brute force over every keyframe (no vocabulary): it runs only while lost,
-and a few hundred keyframes cost about a millisecond each.
+and a few hundred keyframes cost about a millisecond each. PnP alone lands 2 to 19 cm / 0.4 to 4.5 deg off
+on the bag's last frames against frame 0 (the matches reproject within 1.2 px at the true pose, but the
+poster walls leave translation and rotation confounded); the RGB-D odometry from it lands 0.3 to 1.6 mm /
+0.01 to 0.06 deg off, in about 0.2 s. A keyframe keeps its grey image and its depth in mm (230 kB at QVGA);
+beyond MAX_KEYFRAMES every other one is dropped, so the database thins out instead of growing.
 """
 from __future__ import annotations
 
@@ -13,21 +18,29 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import open3d as o3d
 
 from loopy_msgs_py.camera_model import Intrinsics
+from loopy_msgs_py.rotation import rotation_angle_deg
 
 ORB_FEATURES = 1000
 RATIO = 0.8                     # Lowe's ratio test on the two nearest descriptors
 REPROJECTION_PX = 3.0           # PnP RANSAC inlier threshold at QVGA
 CANDIDATES = 3                  # keyframes with the most matches that PnP is tried on
 DEPTH_AGREEMENT_M = 0.05        # the inliers' predicted depth must agree with the frame's own (median)
+ODOMETRY_MIN_FITNESS = 0.3      # correspondences per pixel with depth, as the motion prior's odometry needs
+REFINED_WITHIN_M, REFINED_WITHIN_DEG = 0.3, 15.0    # the refinement must stay near the PnP pose it starts from
+MAX_KEYFRAMES = 600
 
 
 @dataclass
 class Keyframe:
     index: int                  # the tracked frame's index
+    chain: int                  # the submap chain it was tracked in
     descriptors: np.ndarray     # N x 32 uint8, ORB, only keypoints with depth
     points: np.ndarray          # N x 3, in the keyframe camera's frame
+    grey: np.ndarray            # H x W uint8
+    depth_mm: np.ndarray        # H x W uint16
 
 
 @dataclass
@@ -48,36 +61,57 @@ def _depth_at(depth_m: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(z), z, 0.0)
 
 
+def _rgbd(grey: np.ndarray, depth_m: np.ndarray, depth_max: float) -> o3d.geometry.RGBDImage:
+    """Open3D's legacy RGBD image as the motion prior makes it: intensity from the grey value (the same
+    weights as OpenCV's RGB to grey), depth in metres."""
+    depth = np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32)
+    return o3d.geometry.RGBDImage.create_from_color_and_depth(
+        o3d.geometry.Image(np.ascontiguousarray(np.repeat(grey[..., None], 3, axis=2))),
+        o3d.geometry.Image(np.ascontiguousarray(depth)), depth_scale=1.0, depth_trunc=depth_max,
+        convert_rgb_to_intensity=True)
+
+
 class KeyframeDatabase:
-    def __init__(self, min_inliers: int = 30, depth_max: float = 6.0):
-        self.min_inliers, self.depth_max = min_inliers, depth_max
+    def __init__(self, min_inliers: int = 30, depth_max: float = 6.0, depth_min: float = 0.1):
+        self.min_inliers, self.depth_max, self.depth_min = min_inliers, depth_max, depth_min
         self.orb = cv2.ORB_create(ORB_FEATURES)
         self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         self.keyframes: list[Keyframe] = []
+        self.odometry_option = o3d.pipelines.odometry.OdometryOption(
+            iteration_number_per_pyramid_level=o3d.utility.IntVector([20, 10, 5]), depth_min=depth_min,
+            depth_max=depth_max)
 
-    def _features(self, rgb_u8: np.ndarray):
-        kps, desc = self.orb.detectAndCompute(_grey(rgb_u8), None)
+    def _features(self, grey: np.ndarray):
+        kps, desc = self.orb.detectAndCompute(grey, None)
         if desc is None:
             return np.zeros((0, 2)), np.zeros((0, 32), np.uint8)
         return np.array([k.pt for k in kps], np.float64), desc
 
-    def add(self, index: int, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics) -> None:
-        uv, desc = self._features(rgb_u8)
+    def add(self, index: int, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, chain: int = 0) -> None:
+        grey = _grey(rgb_u8)
+        uv, desc = self._features(grey)
         z = _depth_at(depth_m, uv)
-        ok = (z > 0.1) & (z < self.depth_max)
+        ok = (z > self.depth_min) & (z < self.depth_max)
         if ok.sum() < self.min_inliers:
             return
         uv, z = uv[ok], z[ok]
         pts = np.stack([(uv[:, 0] - intr.cx) / intr.fx * z, (uv[:, 1] - intr.cy) / intr.fy * z, z], 1)
-        self.keyframes.append(Keyframe(index, desc[ok], pts))
+        mm = np.clip(np.round(np.where(np.isfinite(depth_m), depth_m, 0) * 1000), 0, 65535).astype(np.uint16)
+        self.keyframes.append(Keyframe(index, chain, desc[ok], pts, grey, mm))
+        if len(self.keyframes) > MAX_KEYFRAMES:
+            self.keyframes = self.keyframes[::2]
 
-    def query(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics) -> Relocalization | None:
-        """The frame's pose against the keyframe that best explains it, or None when none does."""
-        uv, desc = self._features(rgb_u8)
-        if len(desc) < self.min_inliers or not self.keyframes:
+    def query(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics,
+              other_than_chain: int | None = None) -> Relocalization | None:
+        """The frame's pose against the keyframe that best explains it (of a chain other than
+        ``other_than_chain`` when given), or None when none does."""
+        keyframes = [kf for kf in self.keyframes if kf.chain != other_than_chain]
+        grey = _grey(rgb_u8)
+        uv, desc = self._features(grey)
+        if len(desc) < self.min_inliers or not keyframes:
             return None
         scored = []
-        for kf in self.keyframes:
+        for kf in keyframes:
             pairs = self.matcher.knnMatch(desc, kf.descriptors, k=2)
             good = [(m.queryIdx, m.trainIdx) for m, *rest in (p for p in pairs if p)
                     if not rest or m.distance < RATIO * rest[0].distance]
@@ -89,7 +123,25 @@ class KeyframeDatabase:
             r = self._pnp(kf, uv[good[:, 0]], kf.points[good[:, 1]], depth_m, intr)
             if r is not None and (best is None or r.inliers > best.inliers):
                 best = r
-        return best
+        return None if best is None else self._refine(best, grey, depth_m, intr)
+
+    def _refine(self, r: Relocalization, grey: np.ndarray, depth_m: np.ndarray,
+                intr: Intrinsics) -> Relocalization | None:
+        """The PnP pose refined by the hybrid RGB-D odometry against the keyframe's image; None when the
+        odometry fails, finds too few correspondences, or leaves the PnP pose far behind (two methods that
+        disagree)."""
+        kf = next(k for k in self.keyframes if k.index == r.index)
+        K = o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
+        ok, T, info = o3d.pipelines.odometry.compute_rgbd_odometry(
+            _rgbd(grey, depth_m, self.depth_max), _rgbd(kf.grey, kf.depth_mm / 1000.0, self.depth_max), K,
+            r.T_kf_cur, o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(), self.odometry_option)
+        in_range = int(((depth_m > self.depth_min) & (depth_m < self.depth_max)).sum())
+        if not ok or not np.all(np.isfinite(T)) or info[5, 5] < ODOMETRY_MIN_FITNESS * max(in_range, 1):
+            return None
+        D = np.linalg.inv(r.T_kf_cur) @ T
+        if np.linalg.norm(D[:3, 3]) > REFINED_WITHIN_M or rotation_angle_deg(D[:3, :3]) > REFINED_WITHIN_DEG:
+            return None
+        return Relocalization(r.index, np.asarray(T), r.inliers)
 
     def _pnp(self, kf: Keyframe, uv: np.ndarray, pts: np.ndarray, depth_m: np.ndarray,
              intr: Intrinsics) -> Relocalization | None:

@@ -33,6 +33,16 @@ UNKNOWN_POSE_STD = 1.0          # m and rad: the covariance of a pose no solver 
 
 
 @dataclass
+class PlaceLink:
+    """A frame registered (ORB + PnP) against a keyframe of an earlier submap chain: where it puts this frame's
+    camera in that keyframe's submap. The loop closer refines it into a loop edge (ICP of the two submaps from
+    it), which joins the chains."""
+    submap_id: int
+    T_submap_cam: np.ndarray
+    keyframe: int               # the keyframe's frame index
+
+
+@dataclass
 class TrackedFrame:
     index: int
     stamp_ns: int
@@ -49,6 +59,7 @@ class TrackedFrame:
     covariance: np.ndarray | None = None  # 6x6 over (rotation, translation) increments in the local frame
     status: str = 'tracking'    # 'tracking', 'relocalized', 'new_chain' or 'lost' (a lost frame has no pose)
     chain_start: bool = False   # starts a new chain's submap, not linked by odometry to the one before
+    link: PlaceLink | None = None
 
     @property
     def lost(self) -> bool:
@@ -100,17 +111,20 @@ class TrackingSession:
         self.schedule = MappingSchedule(cfg.mapping.every, cfg.mapping.keyframe_every)
         self.external_frames = 0        # frames whose prior motion came from another odometry source
         tc = cfg.tracking
-        self.keyframes = KeyframeDatabase(tc.reloc_min_inliers, tc.odometry_depth_max)
+        self.keyframes = KeyframeDatabase(tc.reloc_min_inliers, tc.odometry_depth_max, self.prior.depth_min)
         self.loss: Loss | None = None
         self.frames_lost = 0
         self.relocalized_after: list[int] = []      # frames lost before each relocalization
         self.chains = 1
+        self.links = 0
+        self.linked_submap = -1                     # the last submap that got a place link
 
     def resume(self, frames: list[TrackedFrame], recent: list[tuple]) -> None:
         """A restarted tracker's state: the frames its checkpoint kept (loopy_tracker.checkpoint), the schedule
         replayed over them, and the motion prior rebuilt from ``recent`` (rgb, depth, intrinsics, T_local)."""
         for f in frames:
             self.schedule.step(f.index, f.new_submap)
+            self.chains += f.chain_start
             if f.new_submap:
                 self.submap_id, self.keyframe_local = f.submap_id, f.T_local.copy()
         self.frames = list(frames)
@@ -120,7 +134,7 @@ class TrackingSession:
         by_pose = {id(f.T_local): f.index for f in frames}
         for rgb, depth, intr, T in recent:      # the newest frames are the keyframes a restart still has
             if id(T) in by_pose:
-                self.keyframes.add(by_pose[id(T)], rgb, depth, intr)
+                self.keyframes.add(by_pose[id(T)], rgb, depth, intr, self.chains - 1)
 
     def make_model(self, cloud_state: dict, decoder_arrays: dict, submap_id: int, stamp_ns: int) -> Model:
         """A received model, ready to track against (assign it to ``model``); ValueError when its parts do
@@ -170,27 +184,42 @@ class TrackingSession:
             fallback = '' if res.converged else 'solver did not improve on the guess'
             if res.converged and res.covariance is not None:
                 cov = res.covariance
+        link = None
         if k % self.cfg.tracking.reloc_keyframe_every == 0 and self.cfg.tracking.relocalization:
-            self.keyframes.add(k, rgb_u8, depth_m, intr)
-        return self._append(k, stamp_ns, T, tracked, loss, valid, iters, fallback, t0, cov)
+            link = self._link(rgb_u8, depth_m, intr)
+            self.keyframes.add(k, rgb_u8, depth_m, intr, self.chains - 1)
+        return self._append(k, stamp_ns, T, tracked, loss, valid, iters, fallback, t0, cov, link=link)
+
+    def _link(self, rgb_u8, depth_m, intr) -> PlaceLink | None:
+        """In a chain after the first, one place link per submap against the keyframes of the other chains:
+        BoW + FPFH registration alone did not join the kidnapped bundled bag's chains (its one cross-chain loop
+        was a 164 degree mis-registration)."""
+        if self.chains == 1 or self.linked_submap == self.submap_id:
+            return None
+        r = self.keyframes.query(rgb_u8, depth_m, intr, other_than_chain=self.chains - 1)
+        if r is None:
+            return None
+        kf = self.frames[r.index]
+        self.linked_submap = self.submap_id
+        return PlaceLink(kf.submap_id, kf.T_local @ r.T_kf_cur, r.index)
 
     def _append(self, k, stamp_ns, T, tracked, loss, valid, iters, fallback, t0, cov,
-                status='tracking') -> TrackedFrame:
-        """A frame with its pose. A new chain's submap is not linked to the one before by odometry
-        (``chain_start``): the motion between them is unknown, so only loop closures may place it. A submap a
-        relocalized frame starts stays linked: unlinked, the covered bundled bag's frames after the fault
-        ended 11.1 cm off (ATE, the whole trajectory aligned) against 8.7 cm linked (bench_relocalization)."""
+                status='tracking', link: PlaceLink | None = None) -> TrackedFrame:
+        """A frame with its pose. Relocalized and new-chain frames start a submap that is not linked to the one
+        before by odometry (``chain_start``): the motion across the loss is unknown, so only loop closures (the
+        place link first) may place it. Linked by odometry, the covered bundled bag's relocalized submap moved
+        with the drift correction of the submaps before the loss."""
         self.local_poses.append(T)
-        new_submap = k == 0 or status == 'new_chain' or needs_new_submap(T, self.keyframe_local, self.theta,
-                                                                         self.sigma)
-        chain_start = status == 'new_chain'
+        chain_start = status in ('new_chain', 'relocalized')
+        new_submap = k == 0 or chain_start or needs_new_submap(T, self.keyframe_local, self.theta, self.sigma)
         if new_submap:
             self.submap_id += 1
             self.keyframe_local = T.copy()
         f = TrackedFrame(k, stamp_ns, self.correction(self.submap_id) @ T, T, self.submap_id,
                          self.schedule.step(k, new_submap), tracked, loss, valid, iters, fallback,
-                         time.perf_counter() - t0, cov, status, chain_start)
+                         time.perf_counter() - t0, cov, status, chain_start, link)
         self.frames.append(f)
+        self.links += link is not None
         return f
 
     def _loss_reason(self, depth_m: np.ndarray) -> str:
@@ -215,21 +244,25 @@ class TrackingSession:
             r = self.keyframes.query(rgb_u8, depth_m, intr)
             if r is not None:
                 kf = self.frames[r.index]
+                to_local = np.linalg.inv(self.correction(self.submap_id))
                 T_map = self.correction(kf.submap_id) @ kf.T_local @ r.T_kf_cur
-                T = self.prior.restart(rgb_u8, depth_m, intr, np.linalg.inv(self.correction(self.submap_id)) @ T_map,
-                                       keep_model=True)
+                T = self.prior.restart(rgb_u8, depth_m, intr, to_local @ T_map, keep_model=True)
+                # the link: the registration against the keyframe itself (the model holds the drift of the
+                # frames it integrated: on the covered test, the model-aligned pose was 4.2 cm off frame 0's)
+                link = PlaceLink(kf.submap_id, kf.T_local @ r.T_kf_cur, r.index)
                 self.relocalized_after.append(loss.frames)
                 self.loss = None
-                self.keyframes.add(k, rgb_u8, depth_m, intr)
+                self.chains += 1
+                self.keyframes.add(k, rgb_u8, depth_m, intr, self.chains - 1)
                 return self._append(k, stamp_ns, T, False, float('nan'), 0, 0,
                                     f'relocalized against frame {r.index} ({r.inliers} inliers)', t0,
-                                    self._prior_covariance(), 'relocalized')
+                                    self._prior_covariance(), 'relocalized', link)
             loss.tried += 1
             if loss.tried > tc.new_chain_after:
                 T = self.prior.restart(rgb_u8, depth_m, intr, self.local_poses[-1], keep_model=False)
                 self.loss = None
                 self.chains += 1
-                self.keyframes.add(k, rgb_u8, depth_m, intr)
+                self.keyframes.add(k, rgb_u8, depth_m, intr, self.chains - 1)
                 return self._append(k, stamp_ns, T, False, float('nan'), 0, 0,
                                     f'new chain after {loss.frames} lost frames', t0,
                                     np.eye(6) * UNKNOWN_POSE_STD ** 2, 'new_chain')
@@ -265,7 +298,8 @@ class TrackingSession:
                 'odometry_failures': self.prior.odometry_failures, 'model_failures': self.prior.model_failures,
                 'external_odometry_frames': self.external_frames, 'frames_lost': self.frames_lost,
                 'relocalizations': len(self.relocalized_after),
-                'frames_to_relocalize': list(self.relocalized_after), 'submap_chains': self.chains}
+                'frames_to_relocalize': list(self.relocalized_after), 'submap_chains': self.chains,
+                'place_links': self.links}
 
     def correction(self, submap_id: int) -> np.ndarray:
         """T_map<-submap (loopy_msgs_py.corrections)."""

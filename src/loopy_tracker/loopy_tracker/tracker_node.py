@@ -90,6 +90,8 @@ class TrackerNode(Node):
         self.mapper_gids: frozenset | None = None
         self._mapper_checked = 0.0
         self.last_base: tuple[int, object] | None = None    # (stamp_ns, T_odom<-base) of the last frame
+        # T_odom<-local: odom stays continuous through a relocalization's jump, which map -> odom takes
+        self.odom_offset = np.eye(4)
         self.queue: deque = deque()
         self.dropped = 0
         self.pending_cloud: dict[int, tuple[str, dict]] = {}
@@ -278,6 +280,7 @@ class TrackerNode(Node):
         self.pending_cloud.clear()
         self.pending_decoders.clear()
         self.last_base = None
+        self.odom_offset = np.eye(4)
         self.input.restart()
         return f'{n} tracked frames dropped'
 
@@ -325,15 +328,18 @@ class TrackerNode(Node):
                 self.create_publisher(TFMessage, '/tf_static', static))
 
     def _publish_tf(self, f, stamp, camera_frame: str) -> None:
-        """map -> odom (the active submap's correction), odom -> base, map -> submap_<id> for every submap so
+        """map -> odom (the active submap's correction, and the jumps of relocalizations), odom -> base,
+        map -> submap_<id> for every submap so
         far (re-sent with each frame: a TF buffer forgets after 10 s), and once base -> camera on /tf_static."""
         TFMessage, tf_pub, static_pub = self.tf_pubs
         if not self.static_sent:
             static_pub.publish(TFMessage(transforms=[
                 matrix_to_transform(self.T_base_cam, stamp, self.base_frame, camera_frame)]))
             self.static_sent = True
-        edges = [matrix_to_transform(self.session.correction(f.submap_id), stamp, self.map_frame, self.odom_frame),
-                 matrix_to_transform(base_pose(f.T_local, self.T_base_cam), stamp, self.odom_frame, self.base_frame)]
+        edges = [matrix_to_transform(self.session.correction(f.submap_id) @ np.linalg.inv(self.odom_offset), stamp,
+                                     self.map_frame, self.odom_frame),
+                 matrix_to_transform(base_pose(self.odom_offset @ f.T_local, self.T_base_cam), stamp, self.odom_frame,
+                                     self.base_frame)]
         edges += [matrix_to_transform(self.session.correction(i), stamp, self.map_frame, topics.submap_frame(i))
                   for i in range(f.submap_id + 1)]
         tf_pub.publish(TFMessage(transforms=edges))
@@ -341,8 +347,12 @@ class TrackerNode(Node):
     def _odometry(self, f, stamp):
         """REP-105 odometry: the base in odom (continuous through loop closures), the frame's covariance,
         the twist by finite differences against the previous frame."""
-        T_base = base_pose(f.T_local, self.T_base_cam)
-        cov = None if f.covariance is None else world_covariance_to_base(f.covariance, f.T_local, self.T_base_cam)
+        T_odom_cam = self.odom_offset @ f.T_local
+        T_base = base_pose(T_odom_cam, self.T_base_cam)
+        cov = None
+        if f.covariance is not None:          # local axes turned into odom's
+            R = np.kron(np.eye(2), self.odom_offset[:3, :3])
+            cov = world_covariance_to_base(R @ f.covariance @ R.T, T_odom_cam, self.T_base_cam)
         lin = ang = None
         if self.last_base is not None:
             lin, ang = twist(self.last_base[1], T_base, (f.stamp_ns - self.last_base[0]) * 1e-9)
@@ -418,6 +428,9 @@ class TrackerNode(Node):
             self.get_logger().warning(f'frame {f.index}: {f.fallback}')
             self.diagnostics.publish()
             self.last_base = None          # the pose jumped: no twist from a difference across the loss
+            frames = self.session.frames
+            if len(frames) > 1:            # odom holds the last pose before the loss; map -> odom takes the jump
+                self.odom_offset = self.odom_offset @ frames[-2].T_local @ np.linalg.inv(f.T_local)
         if self.checkpoint is not None:
             self.writes.attempt(f'the checkpoint to {self.checkpoint.root}', self.checkpoint.append, f, rgb, depth, intr)
         self.t_track += time.monotonic() - t0
@@ -425,8 +438,13 @@ class TrackerNode(Node):
             kf = matrix_to_pose_stamped(f.T_local, stamp, topics.submap_frame(f.submap_id))
             self.kf_pub.publish(kf)
             self.get_logger().info(f'frame {f.index}: global keyframe, submap {f.submap_id}')
-        self.local_pub.publish(record_to_msg(TrackedFrameRecord(stamp_ns, f.submap_id, f.T_local, f.schedule,
-                                                                f.chain_start)))
+        link = f.link
+        if link is not None:
+            self.get_logger().info(f'frame {f.index}: place link to submap {link.submap_id} (keyframe {link.keyframe}), '
+                                   'for the loop closer to join the submap chains')
+        self.local_pub.publish(record_to_msg(TrackedFrameRecord(
+            stamp_ns, f.submap_id, f.T_local, f.schedule, f.chain_start,
+            link.submap_id if link else -1, link.T_submap_cam if link else None)))
         self.pose_pub.publish(matrix_to_pose_stamped(f.T_wc, stamp, self.map_frame))
         self.odom_pub.publish(self._odometry(f, stamp))
         if self.tf_pubs is not None:
@@ -461,7 +479,8 @@ class TrackerNode(Node):
         """/loopy/tracking_status, the companion of /loopy/pose: each frame's tracking state at its stamp."""
         level = {'tracking': OK, 'lost': ERROR}.get(f.status, WARN)
         values = {'status': f.status, 'frame': f.index, 'submap': f.submap_id, 'fallback': f.fallback,
-                  'frames_lost': self.session.frames_lost, 'chain_start': int(f.chain_start)}
+                  'frames_lost': self.session.frames_lost, 'chain_start': int(f.chain_start),
+                  'place_link': f.link.submap_id if f.link else -1}
         self.status_pub.publish(diagnostic_array(self.diagnostics.name, level, f.status, values, stamp,
                                                  self.map_frame))
 
