@@ -38,6 +38,19 @@ def test_keyframes_relocalize_a_frame_that_sees_a_mapped_place_and_refuse_one_th
     assert db.query(blank, fr[180].depth, fr[180].intrinsics) is None
 
 
+def test_the_keyframe_database_thins_out_instead_of_growing(bag, monkeypatch):
+    """Beyond MAX_KEYFRAMES every other keyframe is dropped (memory and matching time stay bounded), and the
+    ones kept still relocalize."""
+    from loopy_tracker import relocalization
+    monkeypatch.setattr(relocalization, 'MAX_KEYFRAMES', 4)
+    fr, _ = bag
+    db = KeyframeDatabase(min_inliers=30)
+    for k in range(0, 25, 5):
+        db.add(k, fr[k].rgb, fr[k].depth, fr[k].intrinsics)
+    assert [kf.index for kf in db.keyframes] == [0, 10, 20]
+    assert db.query(fr[1].rgb, fr[1].depth, fr[1].intrinsics).index == 0
+
+
 def run(fr, indices, cfg=None):
     s = TrackingSession(cfg or load_preset('cpu'))
     out = [(k, s.track(fr[k].rgb, fr[k].depth, fr[k].intrinsics, int(fr[k].stamp * 1e9))) for k in indices]
