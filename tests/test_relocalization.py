@@ -168,3 +168,23 @@ def test_tracker_node_reports_the_loss_and_relocalizes_on_real_dds(bag, tmp_path
     jumps = [np.linalg.norm(b[:3, 3] - a[:3, 3]) for a, b in zip(tr.matrices, tr.matrices[1:])]
     assert steps[15] < 1e-6 and jumps[15] > 0.3, (steps[15], jumps[15])
     assert max(steps) < 0.05, steps
+
+
+def test_odometry_started_from_the_last_velocity_keeps_a_live_tracker_that_drops_frames_on_track(bag):
+    """Every 5th frame of the bundled bag (a live tracker that keeps up with one frame in five): the camera turns
+    9 degrees and moves 16 cm between frames 35 and 40, beyond the frame-to-frame odometry from no motion
+    (it fails and tracking is lost), within its reach from the last motion scaled to the time gap
+    (measured over the whole bag: 0 lost frames and 13.6 cm ATE, against 30 lost and 3 chains)."""
+    fr, gt = bag
+    lost = {}
+    for velocity in (False, True):
+        cfg = load_preset('cpu')
+        cfg.tracking.velocity_after_drops = velocity
+        s = TrackingSession(cfg)
+        out = [(k, s.track(fr[k].rgb, fr[k].depth, fr[k].intrinsics, int(fr[k].stamp * 1e9), after_drops=k > 0))
+               for k in range(0, 76, 5)]
+        lost[velocity] = s.stats()['frames_lost']
+        if velocity:
+            errors = [relative_error_m(s.frames[0].T_local, f.T_local, gt[0], gt[k]) for k, f in out]
+            assert max(errors) < 0.2, errors          # measured 13.5 cm at frame 75: wider steps drift more
+    assert lost[False] >= 1 and lost[True] == 0, lost

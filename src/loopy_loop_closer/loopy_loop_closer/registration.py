@@ -70,7 +70,8 @@ def coarse_alignment(source: Surface, target: Surface, cfg: RegistrationConfig) 
 def pull_in(source: Surface, target: Surface, start: np.ndarray, cfg: RegistrationConfig,
             factor: float = 3.0) -> np.ndarray:
     """Point-to-plane ICP on the downsampled surfaces with ``factor`` times the ICP distance, from a start that
-    may be farther off than refine_alignment's distance reaches (a place link's PnP pose: up to 10 cm)."""
+    may be farther off than refine_alignment's distance reaches (a place link: the tracker's registration of one
+    frame, against the keyframe's tracked pose)."""
     coarse = REG.registration_icp(source.down, target.down, factor * cfg.icp_distance, start,
                                   REG.TransformationEstimationPointToPlane(),
                                   REG.ICPConvergenceCriteria(max_iteration=cfg.icp_iterations))

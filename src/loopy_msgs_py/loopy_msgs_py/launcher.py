@@ -151,9 +151,14 @@ def run(a) -> int:
                                             '-p', f'port:={a.foxglove}'])
         nodes = []
         for pkg, exe, role, path in present:
-            # the player publishes reliably: the nodes' inputs match it, so a replay loses no frame
-            extra = ['-p', f'output_dir:={out}', '-p', 'input_qos:=reliable',
-                     '-p', f'image_transport:={a.image_transport}']
+            # the player publishes reliably, and the inputs match it so that a replay loses no frame, except a
+            # live tracker's: it keeps its camera QoS (best effort, the newest 5), as behind a camera driver, and
+            # tracks the newest frame (reliable keep-all made it work through a backlog in order: at --rate 1
+            # it tracked the bag's first 60 frames and was 18 s behind when the bag ended); the mapper and the
+            # loop closer need the images of the frames it tracked, whenever they come
+            extra = ['-p', f'output_dir:={out}', '-p', f'image_transport:={a.image_transport}']
+            if lockstep or exe != 'tracker_node':
+                extra += ['-p', 'input_qos:=reliable']
             cpus = None
             if exe == 'tracker_node':
                 extra += ['-p', f'lockstep:={str(lockstep).lower()}']

@@ -4,6 +4,7 @@ from __future__ import annotations
 import difflib
 import signal
 import sys
+import time
 from typing import Callable
 
 from .process_env import apply_ros_environment
@@ -13,13 +14,32 @@ class _Stop(Exception):
     pass
 
 
+DRAIN_LIMIT_S = 60.0        # a stop services what DDS already delivered for at most this long
+DRAIN_QUIET_S = 0.05        # and ends once nothing was ready for this long
+
+
+def drain(executor, limit_s: float = DRAIN_LIMIT_S) -> None:
+    """Run the callbacks of what has already arrived, so that a stop loses no frame the node was sent (a live
+    loop closer stopped at the end of a replay was still integrating frames the tracker had tracked)."""
+    from rclpy.executors import TimeoutException
+    deadline = time.monotonic() + limit_s
+    while time.monotonic() < deadline:
+        try:
+            handler, _, _ = executor.wait_for_ready_callbacks(timeout_sec=DRAIN_QUIET_S)
+        except TimeoutException:
+            break
+        handler()
+        handler.result()
+
+
 def run_node(make_node: Callable[[], object], args=None) -> int:
     """Set the DDS environment, spin the node until SIGINT/SIGTERM or its own end, then let it save.
 
     A node may define ``run(spin_once)`` (its own main loop, given a function that services callbacks for
     up to t seconds), ``done`` (a bool; default spinning stops when it turns true) and ``finish()`` (called
     once on the way out while the context is still valid, so it can still log and publish: save what it
-    holds, join worker threads). Signals only raise a flag, so a node is never torn down mid-callback.
+    holds, join worker threads). Signals only raise a flag, so a node is never torn down mid-callback; a
+    signal first runs the callbacks of what has already arrived (``drain``).
     """
     apply_ros_environment()
     import rclpy
@@ -49,7 +69,11 @@ def run_node(make_node: Callable[[], object], args=None) -> int:
         while not getattr(node, 'done', False):
             spin_once(0.1)
     except _Stop:
-        pass
+        if rclpy.ok():
+            try:
+                drain(executor)
+            except Exception as exc:  # a callback that fails on the way out must not cost the save
+                print(f'[loopy] while draining on stop: {type(exc).__name__}: {exc}', file=sys.stderr)
     except Exception as exc:  # a node that cannot start or run says why and exits non-zero
         print(f'[loopy] fatal: {type(exc).__name__}: {exc}', file=sys.stderr)
         rc = 1

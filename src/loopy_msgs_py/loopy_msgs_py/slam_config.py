@@ -99,6 +99,9 @@ class TrackingConfig:
     stop_translation: float = tunable(2e-4, 'm: ... and moves less than this', lo=0.0, hi=1.0)
     relocalization: bool = tunable(True, 'after tracking loss, register each frame against the keyframes (ORB + '
                                    'PnP) and resume in the same map', 'relocalization')
+    velocity_after_drops: bool = tunable(True, 'after frames a live tracker dropped, the frame-to-frame odometry '
+                                         'starts from the last motion scaled to the time gap (else from no motion)',
+                                         'odometry_velocity_after_drops')
     reloc_keyframe_every: int = tunable(5, 'every Nth tracked frame joins the relocalization keyframes', lo=1,
                                         hi=100_000)
     reloc_min_inliers: int = tunable(30, 'PnP inliers a relocalization needs', 'relocalization_min_inliers',

@@ -176,11 +176,13 @@ class MotionPrior:
         return o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb_u8))),
                                         o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth))))
 
-    def _odometry(self, cur) -> np.ndarray | None:
-        """T_prev_cur, or None when odometry does not converge to a well-supported motion."""
+    def _odometry(self, cur, start: np.ndarray | None = None) -> np.ndarray | None:
+        """T_prev_cur, or None when odometry does not converge to a well-supported motion; ``start``: the motion
+        it starts from (default none)."""
+        start = np.eye(4) if start is None else start
         if self.method != 'tensor':
             ok, T, info = o3d.pipelines.odometry.compute_rgbd_odometry(
-                cur, self._prev_rgbd, self._K, np.eye(4), o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(),
+                cur, self._prev_rgbd, self._K, start, o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(),
                 self._legacy_option)
             # the information matrix's last diagonal entry counts the correspondences: as a fitness, per
             # pixel with depth in range
@@ -192,7 +194,7 @@ class MotionPrior:
             return T if good else None
         try:
             res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
-                cur, self._prev_rgbd, self._K, o3c.Tensor(np.eye(4)), 1.0, self.depth_max, self._criteria,
+                cur, self._prev_rgbd, self._K, o3c.Tensor(start), 1.0, self.depth_max, self._criteria,
                 o3d.t.pipelines.odometry.Method.Hybrid)
         except RuntimeError:
             return None
@@ -207,11 +209,11 @@ class MotionPrior:
         return o3c.Tensor(intr.K.astype(np.float64))
 
     def guess(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, poses: list[np.ndarray],
-              external: np.ndarray | None = None) -> np.ndarray:
+              external: np.ndarray | None = None, predicted: np.ndarray | None = None) -> np.ndarray:
         """Initial camera-to-world pose of this frame given the poses tracked so far (at least one).
         ``external``: the camera's motion from the previous frame by another source's odometry
         (external_odometry), used in place of the frame-to-frame RGB-D odometry (the model alignment still
-        refines it)."""
+        refines it). ``predicted``: the motion from the previous frame that the odometry starts from."""
         self.information = None
         self.measured = self.mode != 'odometry'     # without odometry there is nothing to judge the guess by
         if self.mode == 'odometry':
@@ -221,7 +223,7 @@ class MotionPrior:
             if external is not None and poses:
                 T_rel = external
             else:
-                T_rel = self._odometry(cur) if self._prev_rgbd is not None and poses else None
+                T_rel = self._odometry(cur, predicted) if self._prev_rgbd is not None and poses else None
             if T_rel is None and self._prev_rgbd is not None and poses:
                 self.odometry_failures += 1
             self._prev_rgbd = cur
@@ -288,7 +290,3 @@ class MotionPrior:
         self._model._set_input(rgb_u8, depth_m)
         self._model.pending = True
         return T
-
-    def rebase(self) -> None:
-        """Forget the previous frame (after a drop or a relocalisation the motion to it is unknown)."""
-        self._prev_rgbd = None

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 from loopy_mapper.decoders import Decoders
 from loopy_mapper.frame import prepare_frame
@@ -34,9 +35,9 @@ UNKNOWN_POSE_STD = 1.0          # m and rad: the covariance of a pose no solver 
 
 @dataclass
 class PlaceLink:
-    """A frame registered (ORB + PnP) against a keyframe of an earlier submap chain: where it puts this frame's
-    camera in that keyframe's submap. The loop closer refines it into a loop edge (ICP of the two submaps from
-    it), which joins the chains."""
+    """A frame registered (ORB + PnP, refined by RGB-D odometry) against a keyframe of an earlier submap chain:
+    where it puts this frame's camera in that keyframe's submap. The loop closer refines it into a loop edge
+    (ICP of the two submaps from it), which joins the chains."""
     submap_id: int
     T_submap_cam: np.ndarray
     keyframe: int               # the keyframe's frame index
@@ -117,6 +118,7 @@ class TrackingSession:
         self.relocalized_after: list[int] = []      # frames lost before each relocalization
         self.chains = 1
         self.links = 0
+        self.last_images: tuple | None = None       # (index, rgb, depth, intrinsics) of the last tracked frame
         self.linked_submap = -1                     # the last submap that got a place link
 
     def resume(self, frames: list[TrackedFrame], recent: list[tuple]) -> None:
@@ -155,18 +157,24 @@ class TrackingSession:
         return None
 
     def track(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, stamp_ns: int,
-              external_motion: np.ndarray | None = None) -> TrackedFrame:
-        """``external_motion``: T_prev<-cur of the camera from another odometry source, the prior's motion."""
+              external_motion: np.ndarray | None = None, after_drops: bool = False) -> TrackedFrame:
+        """``external_motion``: T_prev<-cur of the camera from another odometry source, the prior's motion.
+        ``after_drops``: frames were dropped since the last one (a live tracker that falls behind)."""
         k = len(self.frames)
         t0 = time.perf_counter()
         if self.loss is not None:
             return self._recover(rgb_u8, depth_m, intr, stamp_ns, t0)
-        guess = self.prior.guess(rgb_u8, depth_m, intr, self.local_poses, external_motion)
+        velocity = after_drops and self.cfg.tracking.velocity_after_drops
+        guess = self.prior.guess(rgb_u8, depth_m, intr, self.local_poses, external_motion,
+                                 self._predicted_motion(stamp_ns) if velocity else None)
         self.external_frames += external_motion is not None
         reason = self._loss_reason(depth_m) if k and self.cfg.tracking.relocalization else ''
         if reason:
             self.prior.lose()
             self.loss = Loss(reason)
+            last = self.last_images
+            if last is not None and not any(kf.index == last[0] for kf in self.keyframes.keyframes):
+                self.keyframes.add(*last, self.chains - 1)   # where the camera just was: the likeliest match
             return self._recover(rgb_u8, depth_m, intr, stamp_ns, t0)
         loss, valid, tracked, iters, fallback = float('nan'), 0, False, 0, ''
         cov = self._prior_covariance()
@@ -185,10 +193,29 @@ class TrackingSession:
             if res.converged and res.covariance is not None:
                 cov = res.covariance
         link = None
+        self.last_images = (k, rgb_u8, depth_m, intr)
         if k % self.cfg.tracking.reloc_keyframe_every == 0 and self.cfg.tracking.relocalization:
             link = self._link(rgb_u8, depth_m, intr)
             self.keyframes.add(k, rgb_u8, depth_m, intr, self.chains - 1)
         return self._append(k, stamp_ns, T, tracked, loss, valid, iters, fallback, t0, cov, link=link)
+
+    def _predicted_motion(self, stamp_ns: int) -> np.ndarray | None:
+        """T_prev<-cur by constant velocity over the last two frames, scaled to this frame's time gap; None after
+        a loss, whose jump is no velocity. The odometry starts from it only across dropped frames: one frame
+        period is within its reach from no motion, and there the velocity hurts a real camera that turns back
+        and forth (fr1/rpy, prior alone: 4.67 cm and a loss against 2.96 cm; bundled bag 8.09 against 8.68 cm),
+        while five periods of the bag (9 degrees, 16 cm) are not (30 lost frames from no motion, 0 from it)."""
+        if len(self.frames) < 2 or self.frames[-1].status != 'tracking':
+            return None
+        (a, b), t = self.frames[-2:], stamp_ns
+        if not (a.stamp_ns < b.stamp_ns < t):
+            return None
+        V = np.linalg.inv(a.T_local) @ b.T_local
+        ratio = (t - b.stamp_ns) / (b.stamp_ns - a.stamp_ns)
+        P = np.eye(4)
+        P[:3, :3] = Rotation.from_rotvec(Rotation.from_matrix(V[:3, :3]).as_rotvec() * ratio).as_matrix()
+        P[:3, 3] = V[:3, 3] * ratio
+        return P
 
     def _link(self, rgb_u8, depth_m, intr) -> PlaceLink | None:
         """In a chain after the first, one place link per submap against the keyframes of the other chains:
@@ -315,7 +342,3 @@ class TrackingSession:
     def map_poses(self) -> list[np.ndarray]:
         """Every frame's pose in map under the current corrections (the corrected path)."""
         return [self.correction(f.submap_id) @ f.T_local for f in self.frames]
-
-    def skip(self) -> None:
-        """A frame was dropped: the motion prior must not relate the next frame to the one before it."""
-        self.prior.rebase()

@@ -53,6 +53,9 @@ from .motion_prior import ModelAlignment
 from .session import TrackingSession
 
 
+LIVE_DRAIN_CALLBACKS = 16     # callbacks serviced before a live frame is tracked: 5 colour + 5 depth and the rest
+
+
 class TrackerNode(Node):
     def __init__(self):
         super().__init__('tracker', allow_undeclared_parameters=True,
@@ -94,6 +97,7 @@ class TrackerNode(Node):
         self.odom_offset = np.eye(4)
         self.queue: deque = deque()
         self.dropped = 0
+        self.dropped_since_tracked = False
         self.pending_cloud: dict[int, tuple[str, dict]] = {}
         self.pending_decoders: dict[int, dict] = {}
         self.models: dict = {}               # stamp -> Model, the newest few (lockstep picks one exactly)
@@ -196,7 +200,7 @@ class TrackerNode(Node):
         if not self.lockstep and self.queue:
             self.queue.clear()                # live: a newer frame supersedes an untracked one
             self.dropped += 1
-            self.session.skip()
+            self.dropped_since_tracked = True
         self.queue.append((stamp_ns, rgb, depth, intr))
 
     def _on_skipped_frame(self, stamp_ns: int, held: bool) -> None:
@@ -385,6 +389,9 @@ class TrackerNode(Node):
             spin_once(0.005 if self.queue else 0.05)
             if not self.queue:
                 continue
+            if not self.lockstep:         # live: take in what arrived meanwhile, so the newest frame is tracked
+                for _ in range(LIVE_DRAIN_CALLBACKS):
+                    spin_once(0.0)
             if self.lockstep:
                 self._watch_mapper()
             if self.lockstep and not self._model_ready():
@@ -418,7 +425,8 @@ class TrackerNode(Node):
                 self.get_logger().warning('external odometry stale at this frame: RGB-D odometry prior instead',
                                           throttle_duration_sec=10.0)
         was_lost = self.session.loss is not None
-        f = self.session.track(rgb, depth, intr, stamp_ns, motion)
+        f = self.session.track(rgb, depth, intr, stamp_ns, motion, self.dropped_since_tracked)
+        self.dropped_since_tracked = False
         stamp = ns_to_stamp(stamp_ns)
         self._publish_status(f, stamp)
         if f.lost:
