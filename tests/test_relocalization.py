@@ -145,7 +145,8 @@ def test_tracker_node_reports_the_loss_and_relocalizes_on_real_dds(bag, tmp_path
     rclpy_node.create_subscription(DiagnosticArray, topics.TRACKING_STATUS,
                                    lambda m: states.append(m.status[0].message), 50)
     odometry = []
-    rclpy_node.create_subscription(Odometry, topics.ODOMETRY, lambda m: odometry.append(pose_to_matrix(m.pose.pose)), 50)
+    rclpy_node.create_subscription(Odometry, topics.ODOMETRY,
+                                   lambda m: odometry.append(pose_to_matrix(m.pose.pose)), 50)
     tr.info.publish(intrinsics_to_camera_info(fr[0].intrinsics))
     time.sleep(0.5)
     seq = [*range(16), *range(285, 300)]

@@ -448,8 +448,8 @@ class TrackerNode(Node):
             self.get_logger().info(f'frame {f.index}: global keyframe, submap {f.submap_id}')
         link = f.link
         if link is not None:
-            self.get_logger().info(f'frame {f.index}: place link to submap {link.submap_id} (keyframe {link.keyframe}), '
-                                   'for the loop closer to join the submap chains')
+            self.get_logger().info(f'frame {f.index}: place link to submap {link.submap_id} (keyframe '
+                                   f'{link.keyframe}), for the loop closer to join the submap chains')
         self.local_pub.publish(record_to_msg(TrackedFrameRecord(
             stamp_ns, f.submap_id, f.T_local, f.schedule, f.chain_start,
             link.submap_id if link else -1, link.T_submap_cam if link else None)))

@@ -132,17 +132,19 @@ class BagPlayer(Node):
             return pub.get_subscription_count() if pub is not None else self.count_subscribers(topic)
         return all(count(t) >= n for t, n in self.wait_for)
 
-    def _image_readers(self) -> dict[bytes, tuple[str, str]]:
-        """Lockstep: the readers of the replayed topics (endpoint gid -> node name, namespace), from the graph."""
+    def _image_readers(self) -> dict[bytes, tuple[tuple[str, str], str]]:
+        """Lockstep: the readers of the replayed topics (endpoint gid -> ((node name, namespace), topic)), from
+        the graph."""
         if not self.lockstep:
             return {}
-        return {bytes(i.endpoint_gid): (i.node_name, i.node_namespace) for pub in self.publishers_.values()
-                for i in self.get_subscriptions_info_by_topic(pub.topic_name)}
+        return {bytes(i.endpoint_gid): ((i.node_name, i.node_namespace), pub.topic_name)
+                for pub in self.publishers_.values() for i in self.get_subscriptions_info_by_topic(pub.topic_name)}
 
     def _await_ack(self, stamp: int, sent: tuple, spin_once) -> None:
         """Lockstep: wait for the ack of ``stamp``. A tracker that restarted meanwhile (a new reader on the node
-        that acks) never got the frame: it goes out again once that reader is up (the readers that had it
-        drop the repeat)."""
+        that acks, on a topic where it had one when the frame went out) never got the frame: it goes out again
+        once that reader is up (the readers that had it drop the repeat). A reader of a topic the node had none
+        on is discovery finishing late, not a restart (it made a lockstep run send its first frame twice)."""
         msgs, readers = sent
         deadline = time.monotonic() + self.ack_timeout
         checked = time.monotonic()
@@ -153,7 +155,9 @@ class BagPlayer(Node):
             checked = time.monotonic()
             ackers = {(i.node_name, i.node_namespace) for i in self.get_publishers_info_by_topic(self.ack_sub.topic_name)}
             now = self._image_readers()
-            if any(gid not in readers and node in ackers for gid, node in now.items()):
+            had = set(readers.values())
+            if any(gid not in readers and node in ackers and (node, topic) in had
+                   for gid, (node, topic) in now.items()):
                 until = time.monotonic() + 1.0       # its subscription is in the graph: let the writers match it
                 while time.monotonic() < until:
                     spin_once(0.05)
