@@ -24,6 +24,29 @@ INITIAL_BLOCKS = 10000      # the model's hash map capacity: it doubles (with it
 METHODS = ('legacy', 'tensor', 'model')
 
 
+def legacy_rgbd(rgb_u8: np.ndarray, depth_m: np.ndarray, depth_max: float) -> o3d.geometry.RGBDImage:
+    """An RGBD image for Open3D's legacy odometry: intensity from the colour, depth in metres (0 where invalid
+    or beyond ``depth_max``)."""
+    depth = np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32)
+    return o3d.geometry.RGBDImage.create_from_color_and_depth(
+        o3d.geometry.Image(np.ascontiguousarray(rgb_u8)), o3d.geometry.Image(np.ascontiguousarray(depth)),
+        depth_scale=1.0, depth_trunc=depth_max, convert_rgb_to_intensity=True)
+
+
+def legacy_odometry(cur, prev, K, start: np.ndarray, option, min_fitness: float) -> tuple | None:
+    """(T_prev_cur, information) by Open3D's legacy hybrid RGB-D odometry from ``start``, or None when it does
+    not converge to a well-supported motion: the information matrix's last diagonal entry counts the
+    correspondences, which per pixel with depth in range must reach ``min_fitness``."""
+    ok, T, info = o3d.pipelines.odometry.compute_rgbd_odometry(
+        cur, prev, K, start, o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(), option)
+    depth = np.asarray(cur.depth)
+    in_range = int(((depth > option.depth_min) & (depth < option.depth_max)).sum())
+    fitness = info[5, 5] / in_range if in_range else 0.0
+    if not ok or fitness < min_fitness or not np.all(np.isfinite(T)):
+        return None
+    return np.asarray(T), np.asarray(info)
+
+
 def constant_velocity(prev: np.ndarray, prev2: np.ndarray | None) -> np.ndarray:
     """T_k guess = T_{k-1} (T_{k-2}^-1 T_{k-1})."""
     return prev if prev2 is None else prev @ (np.linalg.inv(prev2) @ prev)
@@ -168,11 +191,9 @@ class MotionPrior:
                            model_max_blocks=tc.model_max_blocks)
 
     def _rgbd(self, rgb_u8: np.ndarray, depth_m: np.ndarray):
-        depth = np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32)
         if self.method != 'tensor':
-            return o3d.geometry.RGBDImage.create_from_color_and_depth(
-                o3d.geometry.Image(np.ascontiguousarray(rgb_u8)), o3d.geometry.Image(np.ascontiguousarray(depth)),
-                depth_scale=1.0, depth_trunc=self.depth_max, convert_rgb_to_intensity=True)
+            return legacy_rgbd(rgb_u8, depth_m, self.depth_max)
+        depth = np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32)
         return o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb_u8))),
                                         o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth))))
 
@@ -181,17 +202,9 @@ class MotionPrior:
         it starts from (default none)."""
         start = np.eye(4) if start is None else start
         if self.method != 'tensor':
-            ok, T, info = o3d.pipelines.odometry.compute_rgbd_odometry(
-                cur, self._prev_rgbd, self._K, start, o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(),
-                self._legacy_option)
-            # the information matrix's last diagonal entry counts the correspondences: as a fitness, per
-            # pixel with depth in range
-            depth = np.asarray(cur.depth)
-            in_range = int(((depth > self.depth_min) & (depth < self.depth_max)).sum())
-            fitness = info[5, 5] / in_range if in_range else 0.0
-            good = ok and fitness >= self.min_fitness and np.all(np.isfinite(T))
-            self.information = np.asarray(info) if good else None
-            return T if good else None
+            res = legacy_odometry(cur, self._prev_rgbd, self._K, start, self._legacy_option, self.min_fitness)
+            self.information = None if res is None else res[1]
+            return None if res is None else res[0]
         try:
             res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
                 cur, self._prev_rgbd, self._K, o3c.Tensor(start), 1.0, self.depth_max, self._criteria,

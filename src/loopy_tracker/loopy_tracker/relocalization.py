@@ -23,12 +23,15 @@ import open3d as o3d
 from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.rotation import rotation_angle_deg
 
+from .motion_prior import legacy_odometry, legacy_rgbd
+
 ORB_FEATURES = 1000
 RATIO = 0.8                     # Lowe's ratio test on the two nearest descriptors
 REPROJECTION_PX = 3.0           # PnP RANSAC inlier threshold at QVGA
 CANDIDATES = 3                  # keyframes with the most matches that PnP is tried on
 DEPTH_AGREEMENT_M = 0.05        # the inliers' predicted depth must agree with the frame's own (median)
 ODOMETRY_MIN_FITNESS = 0.3      # correspondences per pixel with depth, as the motion prior's odometry needs
+ODOMETRY_ITERATIONS = (20, 10, 5)   # per pyramid level, the motion prior's
 REFINED_WITHIN_M, REFINED_WITHIN_DEG = 0.3, 15.0    # the refinement must stay near the PnP pose it starts from
 MAX_KEYFRAMES = 600
 
@@ -62,13 +65,8 @@ def _depth_at(depth_m: np.ndarray, uv: np.ndarray) -> np.ndarray:
 
 
 def _rgbd(grey: np.ndarray, depth_m: np.ndarray, depth_max: float) -> o3d.geometry.RGBDImage:
-    """Open3D's legacy RGBD image as the motion prior makes it: intensity from the grey value (the same
-    weights as OpenCV's RGB to grey), depth in metres."""
-    depth = np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32)
-    return o3d.geometry.RGBDImage.create_from_color_and_depth(
-        o3d.geometry.Image(np.ascontiguousarray(np.repeat(grey[..., None], 3, axis=2))),
-        o3d.geometry.Image(np.ascontiguousarray(depth)), depth_scale=1.0, depth_trunc=depth_max,
-        convert_rgb_to_intensity=True)
+    """The motion prior's RGBD image from a grey image (the same weights as OpenCV's RGB to grey)."""
+    return legacy_rgbd(np.repeat(grey[..., None], 3, axis=2), depth_m, depth_max)
 
 
 class KeyframeDatabase:
@@ -78,7 +76,7 @@ class KeyframeDatabase:
         self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         self.keyframes: list[Keyframe] = []
         self.odometry_option = o3d.pipelines.odometry.OdometryOption(
-            iteration_number_per_pyramid_level=o3d.utility.IntVector([20, 10, 5]), depth_min=depth_min,
+            iteration_number_per_pyramid_level=o3d.utility.IntVector(list(ODOMETRY_ITERATIONS)), depth_min=depth_min,
             depth_max=depth_max)
 
     def _features(self, grey: np.ndarray):
@@ -132,16 +130,15 @@ class KeyframeDatabase:
         disagree)."""
         kf = next(k for k in self.keyframes if k.index == r.index)
         K = o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
-        ok, T, info = o3d.pipelines.odometry.compute_rgbd_odometry(
-            _rgbd(grey, depth_m, self.depth_max), _rgbd(kf.grey, kf.depth_mm / 1000.0, self.depth_max), K,
-            r.T_kf_cur, o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(), self.odometry_option)
-        in_range = int(((depth_m > self.depth_min) & (depth_m < self.depth_max)).sum())
-        if not ok or not np.all(np.isfinite(T)) or info[5, 5] < ODOMETRY_MIN_FITNESS * max(in_range, 1):
+        cur, ref = _rgbd(grey, depth_m, self.depth_max), _rgbd(kf.grey, kf.depth_mm / 1000.0, self.depth_max)
+        res = legacy_odometry(cur, ref, K, r.T_kf_cur, self.odometry_option, ODOMETRY_MIN_FITNESS)
+        if res is None:
             return None
+        T = res[0]
         D = np.linalg.inv(r.T_kf_cur) @ T
         if np.linalg.norm(D[:3, 3]) > REFINED_WITHIN_M or rotation_angle_deg(D[:3, :3]) > REFINED_WITHIN_DEG:
             return None
-        return Relocalization(r.index, np.asarray(T), r.inliers)
+        return Relocalization(r.index, T, r.inliers)
 
     def _pnp(self, kf: Keyframe, uv: np.ndarray, pts: np.ndarray, depth_m: np.ndarray,
              intr: Intrinsics) -> Relocalization | None:

@@ -117,7 +117,6 @@ class TrackingSession:
         self.frames_lost = 0
         self.relocalized_after: list[int] = []      # frames lost before each relocalization
         self.chains = 1
-        self.links = 0
         self.last_images: tuple | None = None       # (index, rgb, depth, intrinsics) of the last tracked frame
         self.linked_submap = -1                     # the last submap that got a place link
 
@@ -246,7 +245,6 @@ class TrackingSession:
                          self.schedule.step(k, new_submap), tracked, loss, valid, iters, fallback,
                          time.perf_counter() - t0, cov, status, chain_start, link)
         self.frames.append(f)
-        self.links += link is not None
         return f
 
     def _loss_reason(self, depth_m: np.ndarray) -> str:
@@ -326,7 +324,7 @@ class TrackingSession:
                 'external_odometry_frames': self.external_frames, 'frames_lost': self.frames_lost,
                 'relocalizations': len(self.relocalized_after),
                 'frames_to_relocalize': list(self.relocalized_after), 'submap_chains': self.chains,
-                'place_links': self.links}
+                'place_links': sum(f.link is not None for f in self.frames)}
 
     def correction(self, submap_id: int) -> np.ndarray:
         """T_map<-submap (loopy_msgs_py.corrections)."""
