@@ -108,11 +108,12 @@ def test_tracking_converges_from_perturbed_start(scene, mapped):
 
 
 def test_levenberg_marquardt_closes_most_of_a_perturbed_start_in_ten_iterations(scene, mapped):
-    """The LM solver from the same start, 10 iterations (two step doublings, the default): measured 8.29 mm /
-    0.029 deg on this (one-thread) fixture as the CI machine maps it (without doublings 12.49 mm / 0.40 deg,
-    unconverged; 7.71 mm / 0.755 deg on the machine before), so it does not yet meet the 5 mm / 0.5 deg
-    Adam meets in 100 iterations (issue 10's target for it); this guards what it does reach
-    (docs/deviations.md 18)."""
+    """The LM solver from the same start, 10 iterations (three step doublings, the default), on the tapered
+    interpolation (docs/deviations.md 34): measured 2.62 mm / 0.014 deg on this (one-thread) fixture as an
+    AVX-512 machine maps it, 5.72 mm / 0.046 deg as the same machine maps it with torch's AVX2 kernels and
+    2.58 mm with its unvectorised ones (untapered: 18.5 and 18.2 mm, over the 1 cm bound); the 5 mm / 0.5 deg
+    that Adam meets in 100 iterations (issue 10's target for it) is not met on the second, so this guards the
+    1 cm it reaches on all three (docs/deviations.md 18)."""
     cfg, m = mapped
     f, T0, T_true = perturbed_start(scene, cfg)
     cfg.tracking.solver, cfg.tracking.iters, cfg.tracking.pixels, cfg.tracking.pixel_sampling = \
@@ -291,3 +292,20 @@ def test_surface_depth_follows_the_camera_and_its_loss_moves_it_onto_the_wall():
     _, _, _, bias_without = measure(0.0)
     assert ok > 0.9 and gain_surface > gain_composite + 0.05, (ok, gain_surface, gain_composite)
     assert abs(bias) < 2.5e-3 and bias_without < -3.5e-3, (bias, bias_without)
+
+
+def test_interpolated_features_are_continuous_where_the_nearest_points_change():
+    """A query sliding along a line changes its K nearest points and the points within its radius many times;
+    tapered to zero at the (K+1)-th point or the radius, the features never jump (untapered, a point entering
+    brings its whole 1/d^2 weight: the roughness that stalled the pose solvers, docs/deviations.md 34)."""
+    rng = np.random.default_rng(0)
+    cloud = NeuralPointCloud(4)
+    cloud.add(rng.uniform(-0.1, 0.1, (400, 3)), 0.06)
+    x = torch.from_numpy(np.linspace([-0.08, -0.01, 0.0], [0.08, 0.01, 0.0], 20001).astype(np.float32))
+    nb = cloud.neighbours(x.numpy(), 0.03, k=4)
+    switches = int((nb.index[1:] != nb.index[:-1]).any(1).sum())
+    f = cloud.interpolate(x, nb, cloud.f_geo).detach()
+    step = (f[1:] - f[:-1]).norm(dim=1)
+    assert switches > 50
+    # 8 um steps: measured max / median 15.5 tapered, 3800 untapered (a jump is of the features' own scale)
+    assert float(step.max()) < 100 * float(step.median()), (float(step.max()), float(step.median()))

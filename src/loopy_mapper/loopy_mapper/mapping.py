@@ -117,8 +117,8 @@ class RayPool:
         lookup = torch.full((len(cloud),), -1, dtype=torch.long)
         lookup[used] = torch.arange(len(used))
         self.local = torch.where(idx >= 0, lookup[idx.clamp(min=0)], torch.zeros_like(idx))
-        pos = torch.from_numpy(cloud.positions)[idx.clamp(min=0)]
-        self.weights = inverse_square_weights(pos, self.x.reshape(-1, 3).cpu(), idx >= 0).to(self.x.device)
+        pos, x = torch.from_numpy(cloud.positions), self.x.reshape(-1, 3).cpu()
+        self.weights = inverse_square_weights(pos[idx.clamp(min=0)], x, idx >= 0, nb.taper_sq(pos, x)).to(self.x.device)
         self.local = self.local.to(self.x.device)
         self.ray_valid = self.sample_valid.sum(1) >= rc.min_valid_samples
 

@@ -15,12 +15,25 @@ from scipy.spatial import cKDTree
 
 @dataclass
 class Neighbours:
-    """KNN of sample positions: indices into the cloud (-1 where none), per-query counts."""
+    """KNN of sample positions: indices into the cloud (-1 where none), per-query counts, and where each
+    query's weights reach zero: at the (K+1)-th nearest point (``next_index``) or, without one inside the
+    radius, at the radius."""
     index: torch.Tensor      # (Q, K) long, -1 = no neighbour
     count: torch.Tensor      # (Q,) neighbours within radius
+    next_index: torch.Tensor  # (Q,) long, the (K+1)-th nearest point within radius, -1 = none
+    radius: torch.Tensor     # (Q,) float, the query radius
 
     def valid(self, min_neighbors: int) -> torch.Tensor:
         return self.count >= min_neighbors
+
+    def rows(self, keep: torch.Tensor) -> 'Neighbours':
+        return Neighbours(self.index[keep], self.count[keep], self.next_index[keep], self.radius[keep])
+
+    def taper_sq(self, positions: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """(Q,) squared distance from x at which a neighbour's weight is zero (differentiable in x)."""
+        nxt = self.next_index.to(x.device)
+        d2 = (positions[nxt.clamp(min=0)] - x).pow(2).sum(-1)
+        return torch.where(nxt >= 0, d2, self.radius.to(x.device, x.dtype).pow(2))
 
 
 def weighted_rows(features: torch.Tensor, index: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
@@ -30,9 +43,13 @@ def weighted_rows(features: torch.Tensor, index: torch.Tensor, weights: torch.Te
 
 
 def inverse_square_weights(neighbour_pos: torch.Tensor, x: torch.Tensor, present: torch.Tensor,
-                           eps: float = 1e-6) -> torch.Tensor:
-    """Point-SLAM's interpolation weights 1/d^2 over the present neighbours, normalised per query."""
-    w = 1.0 / ((neighbour_pos - x[:, None, :]).pow(2).sum(-1) + eps) * present
+                           taper_sq: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """Point-SLAM's interpolation weights 1/d^2 over the present neighbours, less 1/taper^2 (the (K+1)-th
+    point's or the radius's), normalised per query. Untapered, a point entering the K nearest or the radius
+    enters with its full weight: the features jump and the rendered depth is rough at the point spacing,
+    which stalls the pose solvers (docs/deviations.md 34)."""
+    w = 1.0 / ((neighbour_pos - x[:, None, :]).pow(2).sum(-1) + eps) - 1.0 / (taper_sq[:, None] + eps)
+    w = w.clamp(min=0) * present
     return w / w.sum(1, keepdim=True).clamp(min=1e-12)
 
 
@@ -88,20 +105,22 @@ class NeuralPointCloud:
     def neighbours(self, x: np.ndarray, radius: np.ndarray | float, k: int = 8) -> Neighbours:
         """K nearest points within ``radius`` (scalar or per query) of each query position."""
         q = len(x)
+        radius = np.broadcast_to(np.asarray(radius, np.float32), (q,))
         if len(self) == 0:
-            return Neighbours(torch.full((q, k), -1, dtype=torch.long), torch.zeros(q, dtype=torch.long))
-        radius = np.broadcast_to(np.asarray(radius, np.float64), (q,))
-        d, idx = self.tree.query(x, k=k, distance_upper_bound=float(radius.max()))
+            return Neighbours(torch.full((q, k), -1, dtype=torch.long), torch.zeros(q, dtype=torch.long),
+                              torch.full((q,), -1, dtype=torch.long), torch.from_numpy(radius.copy()))
+        d, idx = self.tree.query(x, k=k + 1, distance_upper_bound=float(radius.max()))
         inside = d <= radius[:, None]
-        idx = np.where(inside, idx, -1)
-        return Neighbours(torch.from_numpy(idx).long(), torch.from_numpy(inside.sum(1)).long())
+        idx = torch.from_numpy(np.where(inside, idx, -1)).long()
+        return Neighbours(idx[:, :k], torch.from_numpy(inside[:, :k].sum(1)).long(), idx[:, k],
+                          torch.from_numpy(radius.copy()))
 
     def interpolate(self, x: torch.Tensor, nb: Neighbours, features: torch.Tensor):
         """Inverse-squared-distance weighted features at x (Q,3); differentiable in x and in ``features``."""
         idx = nb.index.to(x.device)
         safe = idx.clamp(min=0)
-        pts = self.positions_t.to(x.device)[safe]                           # (Q, K, 3)
-        w = inverse_square_weights(pts, x, idx >= 0)
+        positions = self.positions_t.to(x.device)
+        w = inverse_square_weights(positions[safe], x, idx >= 0, nb.taper_sq(positions, x))
         return weighted_rows(features, safe, w)
 
     def state(self) -> dict[str, np.ndarray]:

@@ -12,7 +12,7 @@ from scipy.ndimage import distance_transform_edt
 from loopy_msgs_py.slam_config import RenderConfig
 
 from .decoders import Decoders
-from .neural_point_cloud import Neighbours, NeuralPointCloud
+from .neural_point_cloud import NeuralPointCloud
 
 COLOR_WEIGHT_FLOOR = 1e-4
 
@@ -107,7 +107,7 @@ def render_rays(cloud: NeuralPointCloud, decoders: Decoders, origins: torch.Tens
 
     def color_features(keep: torch.Tensor) -> torch.Tensor:
         kc = keep.cpu()
-        return cloud.interpolate(xf[keep], Neighbours(nb.index[kc], nb.count[kc]), cloud.f_col)
+        return cloud.interpolate(xf[keep], nb.rows(kc), cloud.f_col)
 
     res = decode_and_composite(decoders, x, z, f_geo, color_features if with_color else None, valid.float(), cfg,
                                surface)

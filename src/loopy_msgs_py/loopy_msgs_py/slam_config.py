@@ -91,7 +91,7 @@ class TrackingConfig:
     variance_floor: float = tunable(1e-4, 'm^2 added to the rendered depth variance (Eq. 3 divides by its root)',
                                     lo=0.0, hi=1.0)
     lm_damping: float = tunable(1e-3, 'initial Levenberg-Marquardt damping (times diag(H))', lo=0.0, hi=1e6)
-    lm_step_doublings: int = tunable(2, 'an accepted LM step is doubled up to this many times while the loss '
+    lm_step_doublings: int = tunable(3, 'an accepted LM step is doubled up to this many times while the loss '
                                      'falls', lo=0, hi=20)
     huber_delta: float = tunable(3.0, 'IRLS: residuals below this times their median count as squares',
                                  lo=0.0, hi=1e6)
