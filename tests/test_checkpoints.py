@@ -58,6 +58,32 @@ def test_a_tracker_restored_from_its_checkpoint_tracks_on_as_the_killed_one(fram
     assert sorted(p.name for p in small.root.glob('recent_*.npz')) == ['recent_00003.npz', 'recent_00004.npz']
 
 
+def test_a_restored_tracker_keeps_every_relocalization_keyframe(frames, tmp_path):
+    """The keyframes of frames long gone from the kept images survive a restart, the database's thinning
+    reaches the disk, a keyframe file torn by the kill is skipped, and the restored keyframes relocalize."""
+    fr, _ = frames
+    cfg = load_preset('cpu')
+    ckpt = TrackerCheckpoint(tmp_path / 'ckpt', keep=2)
+    a = TrackingSession(cfg)
+    for f in fr:
+        ckpt.append(a.track(f.rgb, f.depth, f.intrinsics, int(f.stamp * 1e9)), f.rgb, f.depth, f.intrinsics)
+        ckpt.sync_keyframes(a.keyframes.keyframes)
+    assert [kf.index for kf in a.keyframes.keyframes] == [0, 5, 10]
+    a.keyframes.keyframes = a.keyframes.keyframes[::2]                  # as the database thins when full
+    ckpt.sync_keyframes(a.keyframes.keyframes)
+    (ckpt.root / 'keyframe_00011.npz').write_bytes(b'PK\x03\x04torn')
+    restored = TrackerCheckpoint(ckpt.root, keep=2)
+    kept, recent = restored.load()
+    b = TrackingSession(cfg)
+    b.resume(kept, recent, restored.load_keyframes())
+    assert len(recent) == 2 and [kf.index for kf in b.keyframes.keyframes] == [0, 10]
+    for ka, kb in zip(a.keyframes.keyframes, b.keyframes.keyframes):
+        assert ka.chain == kb.chain and np.array_equal(ka.descriptors, kb.descriptors)
+        assert np.array_equal(ka.depth_mm, kb.depth_mm) and np.allclose(ka.points, kb.points)
+    r = b.keyframes.query(fr[1].rgb, fr[1].depth, fr[1].intrinsics)
+    assert r is not None and r.index == 0
+
+
 def test_a_mapper_restored_from_its_checkpoint_holds_the_same_map_and_maps_on(frames, tmp_path):
     """Two submaps (the second starts at frame 6), checkpointed after each mapping step: the restored session
     has the same points and features, correction, kept frames, local keyframes and counters, and maps on."""

@@ -3,11 +3,16 @@ count, submap ids and mapping schedule (which the mapper and loop closer follow)
 a motion prior rebuilt from the newest frames at their tracked poses.
 
 In ``root``: ``frames.jsonl``, one line per tracked frame, appended as it is tracked (a line torn by the kill
-is ignored), and ``recent_NNNNN.npz``, the images of the newest ``keep`` frames (loopy_msgs_py.frame_archive).
+is ignored), ``recent_NNNNN.npz``, the images of the newest ``keep`` frames (loopy_msgs_py.frame_archive), and
+``keyframe_NNNNN.npz``, the relocalization keyframes (so that a restarted tracker still knows every place it
+has seen), as typed arrays written whole and then renamed.
 """
 from __future__ import annotations
 
 import json
+import os
+import zipfile
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -16,14 +21,17 @@ from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.frame_archive import load_frame, save_frame
 from loopy_msgs_py.mapping_schedule import FrameSchedule
 
+from .relocalization import Keyframe
 from .session import TrackedFrame
 
 FRAMES_FILE = 'frames.jsonl'
+KEYFRAME_FIELDS = tuple(f.name for f in fields(Keyframe))
 
 
 class TrackerCheckpoint:
     def __init__(self, root: Path, keep: int):
         self.root, self.keep = root, max(int(keep), 1)
+        self.saved_keyframes: set[int] | None = None     # indices on disk (scanned on first use)
 
     def exists(self) -> bool:
         return (self.root / FRAMES_FILE).exists()
@@ -41,6 +49,42 @@ class TrackerCheckpoint:
         (self.root / f'recent_{f.index - self.keep:05d}.npz').unlink(missing_ok=True)
         with open(self.root / FRAMES_FILE, 'a') as fh:
             fh.write(json.dumps(record) + '\n')
+
+    def _keyframe_path(self, index: int) -> Path:
+        return self.root / f'keyframe_{index:05d}.npz'
+
+    def _keyframe_files(self) -> list[Path]:
+        return sorted(p for p in self.root.glob('keyframe_*.npz') if not p.name.endswith('.tmp.npz'))
+
+    def sync_keyframes(self, keyframes: list[Keyframe]) -> None:
+        """Write the keyframes not yet on disk, delete those the database has dropped; OSError when the disk
+        refuses it."""
+        if self.saved_keyframes is None:
+            self.saved_keyframes = {int(p.stem.split('_')[1]) for p in self._keyframe_files()}
+        held = {kf.index for kf in keyframes}
+        for kf in keyframes:
+            if kf.index not in self.saved_keyframes:
+                self.root.mkdir(parents=True, exist_ok=True)
+                tmp = self.root / f'keyframe_{kf.index:05d}.tmp.npz'
+                np.savez(tmp, **{name: np.asarray(getattr(kf, name)) for name in KEYFRAME_FIELDS})
+                os.replace(tmp, self._keyframe_path(kf.index))
+                self.saved_keyframes.add(kf.index)
+        for index in self.saved_keyframes - held:
+            self._keyframe_path(index).unlink(missing_ok=True)
+        self.saved_keyframes &= held
+
+    def load_keyframes(self) -> list[Keyframe]:
+        """The saved keyframes in index order; a file the kill left unreadable is skipped."""
+        out = []
+        for path in self._keyframe_files():
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    a = {name: z[name] for name in KEYFRAME_FIELDS}
+            except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+                continue
+            out.append(Keyframe(int(a['index']), int(a['chain']), a['descriptors'], a['points'], a['grey'],
+                                a['depth_mm']))
+        return out
 
     def load(self) -> tuple[list[TrackedFrame], list[tuple]]:
         """(the tracked frames in order, the newest frames' (rgb, depth, intrinsics, T_local) that still have

@@ -120,9 +120,10 @@ class TrackingSession:
         self.last_images: tuple | None = None       # (index, rgb, depth, intrinsics) of the last tracked frame
         self.linked_submap = -1                     # the last submap that got a place link
 
-    def resume(self, frames: list[TrackedFrame], recent: list[tuple]) -> None:
+    def resume(self, frames: list[TrackedFrame], recent: list[tuple], keyframes: list | None = None) -> None:
         """A restarted tracker's state: the frames its checkpoint kept (loopy_tracker.checkpoint), the schedule
-        replayed over them, and the motion prior rebuilt from ``recent`` (rgb, depth, intrinsics, T_local)."""
+        replayed over them, the motion prior rebuilt from ``recent`` (rgb, depth, intrinsics, T_local), and the
+        relocalization ``keyframes`` it saved (those of frames it no longer holds left out)."""
         for f in frames:
             self.schedule.step(f.index, f.new_submap)
             self.chains += f.chain_start
@@ -132,8 +133,11 @@ class TrackingSession:
         self.local_poses = [f.T_local for f in frames]
         if frames:
             self.prior.resume(recent, frames[0].T_local)
+        if keyframes is not None:
+            self.keyframes.keyframes = [kf for kf in keyframes if kf.index < len(frames)]
+            return
         by_pose = {id(f.T_local): f.index for f in frames}
-        for rgb, depth, intr, T in recent:      # the newest frames are the keyframes a restart still has
+        for rgb, depth, intr, T in recent:      # without saved keyframes, the newest frames are the only ones
             if id(T) in by_pose:
                 self.keyframes.add(by_pose[id(T)], rgb, depth, intr, self.chains - 1)
 

@@ -140,7 +140,7 @@ class TrackerNode(Node):
         """A restarted tracker: the trajectory, schedule and motion prior of its checkpoint."""
         try:
             frames, recent = self.checkpoint.load()
-            self.session.resume(frames, recent)
+            self.session.resume(frames, recent, self.checkpoint.load_keyframes())
         except (OSError, ValueError, KeyError) as exc:
             self.get_logger().error(f'checkpoint in {self.checkpoint.root} not readable ({exc!r}): starting empty')
             self.session = TrackingSession(self.cfg, self.session.start_pose)
@@ -149,7 +149,8 @@ class TrackerNode(Node):
             self.restored_stamps = {f.stamp_ns for f in frames}
             self.resync_after = frames[-1].stamp_ns
         self.get_logger().info(f'resumed from the checkpoint in {self.checkpoint.root}: {len(frames)} frames, '
-                               f'submap {self.session.submap_id}, motion prior rebuilt from {len(recent)} frames')
+                               f'submap {self.session.submap_id}, motion prior rebuilt from {len(recent)} frames, '
+                               f'{len(self.session.keyframes.keyframes)} relocalization keyframes')
 
     def _watch_mapper(self) -> None:
         """Lockstep: when the mapper is gone, or a new one appeared (a restart: a killed process stays in
@@ -441,6 +442,8 @@ class TrackerNode(Node):
                 self.odom_offset = self.odom_offset @ frames[-2].T_local @ np.linalg.inv(f.T_local)
         if self.checkpoint is not None:
             self.writes.attempt(f'the checkpoint to {self.checkpoint.root}', self.checkpoint.append, f, rgb, depth, intr)
+            self.writes.attempt(f'the keyframes to {self.checkpoint.root}', self.checkpoint.sync_keyframes,
+                                self.session.keyframes.keyframes)
         self.t_track += time.monotonic() - t0
         if f.new_submap:
             kf = matrix_to_pose_stamped(f.T_local, stamp, topics.submap_frame(f.submap_id))
