@@ -116,19 +116,18 @@ class KeyframeDatabase:
             if len(good) >= self.min_inliers:
                 scored.append((len(good), kf, np.array(good)))
         scored.sort(key=lambda s: -s[0])
-        best = None
+        best, best_kf = None, None
         for _, kf, good in scored[:CANDIDATES]:
             r = self._pnp(kf, uv[good[:, 0]], kf.points[good[:, 1]], depth_m, intr)
             if r is not None and (best is None or r.inliers > best.inliers):
-                best = r
-        return None if best is None else self._refine(best, grey, depth_m, intr)
+                best, best_kf = r, kf
+        return None if best is None else self._refine(best, best_kf, grey, depth_m, intr)
 
-    def _refine(self, r: Relocalization, grey: np.ndarray, depth_m: np.ndarray,
+    def _refine(self, r: Relocalization, kf: Keyframe, grey: np.ndarray, depth_m: np.ndarray,
                 intr: Intrinsics) -> Relocalization | None:
         """The PnP pose refined by the hybrid RGB-D odometry against the keyframe's image; None when the
         odometry fails, finds too few correspondences, or leaves the PnP pose far behind (two methods that
         disagree)."""
-        kf = next(k for k in self.keyframes if k.index == r.index)
         K = o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
         cur, ref = _rgbd(grey, depth_m, self.depth_max), _rgbd(kf.grey, kf.depth_mm / 1000.0, self.depth_max)
         res = legacy_odometry(cur, ref, K, r.T_kf_cur, self.odometry_option, ODOMETRY_MIN_FITNESS)
