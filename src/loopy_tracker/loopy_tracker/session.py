@@ -120,7 +120,7 @@ class TrackingSession:
         self.last_images: tuple | None = None       # (index, rgb, depth, intrinsics) of the last tracked frame
         self.linked_submap = -1                     # the last submap that got a place link
 
-    def resume(self, frames: list[TrackedFrame], recent: list[tuple], keyframes: list | None = None) -> None:
+    def resume(self, frames: list[TrackedFrame], recent: list[tuple], keyframes: list = ()) -> None:
         """A restarted tracker's state: the frames its checkpoint kept (loopy_tracker.checkpoint), the schedule
         replayed over them, the motion prior rebuilt from ``recent`` (rgb, depth, intrinsics, T_local), and the
         relocalization ``keyframes`` it saved (those of frames it no longer holds left out)."""
@@ -133,7 +133,7 @@ class TrackingSession:
         self.local_poses = [f.T_local for f in frames]
         if frames:
             self.prior.resume(recent, frames[0].T_local)
-        if keyframes is not None:
+        if keyframes:
             self.keyframes.keyframes = [kf for kf in keyframes if kf.index < len(frames)]
             return
         by_pose = {id(f.T_local): f.index for f in frames}
