@@ -82,6 +82,9 @@ def test_a_restored_tracker_keeps_every_relocalization_keyframe(frames, tmp_path
         assert np.array_equal(ka.depth_mm, kb.depth_mm) and np.allclose(ka.points, kb.points)
     r = b.keyframes.query(fr[1].rgb, fr[1].depth, fr[1].intrinsics)
     assert r is not None and r.index == 0
+    ckpt.clear()                                                        # a graph reset: the new session's
+    ckpt.sync_keyframes(b.keyframes.keyframes[:1])                      # keyframe 0 is written again
+    assert [kf.index for kf in TrackerCheckpoint(ckpt.root, keep=2).load_keyframes()] == [0]
 
 
 def test_a_mapper_restored_from_its_checkpoint_holds_the_same_map_and_maps_on(frames, tmp_path):

@@ -5,12 +5,13 @@ a motion prior rebuilt from the newest frames at their tracked poses.
 In ``root``: ``frames.jsonl``, one line per tracked frame, appended as it is tracked (a line torn by the kill
 is ignored), ``recent_NNNNN.npz``, the images of the newest ``keep`` frames (loopy_msgs_py.frame_archive), and
 ``keyframe_NNNNN.npz``, the relocalization keyframes (so that a restarted tracker still knows every place it
-has seen), as typed arrays written whole and then renamed.
+has seen), as typed arrays written whole or not at all (output_files.write_bytes).
 """
 from __future__ import annotations
 
+import io
 import json
-import os
+import shutil
 import zipfile
 from dataclasses import fields
 from pathlib import Path
@@ -20,6 +21,7 @@ import numpy as np
 from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.frame_archive import load_frame, save_frame
 from loopy_msgs_py.mapping_schedule import FrameSchedule
+from loopy_msgs_py.output_files import write_bytes
 
 from .relocalization import Keyframe
 from .session import TrackedFrame
@@ -31,7 +33,12 @@ KEYFRAME_FIELDS = tuple(f.name for f in fields(Keyframe))
 class TrackerCheckpoint:
     def __init__(self, root: Path, keep: int):
         self.root, self.keep = root, max(int(keep), 1)
-        self.saved_keyframes: set[int] | None = None     # indices on disk (scanned on first use)
+        self.saved_keyframes = {int(p.stem.split('_')[1]) for p in self._keyframe_files()}   # indices on disk
+
+    def clear(self) -> None:
+        """Forget everything (a reset: a restart must not bring the old path back)."""
+        shutil.rmtree(self.root, ignore_errors=True)
+        self.saved_keyframes = set()
 
     def exists(self) -> bool:
         return (self.root / FRAMES_FILE).exists()
@@ -54,20 +61,18 @@ class TrackerCheckpoint:
         return self.root / f'keyframe_{index:05d}.npz'
 
     def _keyframe_files(self) -> list[Path]:
-        return sorted(p for p in self.root.glob('keyframe_*.npz') if not p.name.endswith('.tmp.npz'))
+        return sorted(self.root.glob('keyframe_*.npz'))
 
     def sync_keyframes(self, keyframes: list[Keyframe]) -> None:
         """Write the keyframes not yet on disk, delete those the database has dropped; OSError when the disk
         refuses it."""
-        if self.saved_keyframes is None:
-            self.saved_keyframes = {int(p.stem.split('_')[1]) for p in self._keyframe_files()}
         held = {kf.index for kf in keyframes}
         for kf in keyframes:
             if kf.index not in self.saved_keyframes:
                 self.root.mkdir(parents=True, exist_ok=True)
-                tmp = self.root / f'keyframe_{kf.index:05d}.tmp.npz'
-                np.savez(tmp, **{name: np.asarray(getattr(kf, name)) for name in KEYFRAME_FIELDS})
-                os.replace(tmp, self._keyframe_path(kf.index))
+                buf = io.BytesIO()
+                np.savez(buf, **{name: np.asarray(getattr(kf, name)) for name in KEYFRAME_FIELDS})
+                write_bytes(self._keyframe_path(kf.index), buf.getvalue())
                 self.saved_keyframes.add(kf.index)
         for index in self.saved_keyframes - held:
             self._keyframe_path(index).unlink(missing_ok=True)

@@ -16,7 +16,6 @@ the last mapped frame, and acknowledges each frame on ``ack_topic`` so the playe
 from __future__ import annotations
 
 import json
-import shutil
 import time
 from collections import deque
 from pathlib import Path
@@ -276,8 +275,8 @@ class TrackerNode(Node):
         queued frame or correction of the old graph."""
         n = len(self.session.frames)
         self.session = TrackingSession(self.cfg, self.session.start_pose)
-        if self.checkpoint is not None:          # a restart after a reset must not bring the old path back
-            shutil.rmtree(self.checkpoint.root, ignore_errors=True)
+        if self.checkpoint is not None:
+            self.checkpoint.clear()
         self.restored_stamps.clear()
         self.resync_after, self.waive_until = None, -1
         self.queue.clear()
