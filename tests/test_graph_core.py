@@ -173,6 +173,30 @@ def test_model_alignment_pulls_a_wrong_guess_onto_the_tsdf():
     assert align.align(frames[-1][0], np.zeros_like(frames[-1][1]), gt[-1], T, min_fitness=0.3) is None
 
 
+def test_a_prepared_prior_tracks_its_first_frames_in_the_model_it_made_beforehand():
+    """A live tracker's first frame must not wait for a TSDF hash map to be allocated (0.35 s here, over 1 s
+    beside the mapper: the bundled bag's camera moved 40 frames meanwhile and tracking was lost): ``prepare``
+    makes it at start-up, the first frame integrates into that model, and the next frame aligns to it."""
+    from loopy_msgs_py.synthetic.generate import SequenceSpec
+    from loopy_msgs_py.synthetic.renderer import RoomRenderer
+    from loopy_msgs_py.synthetic.room import build_room
+    from loopy_msgs_py.synthetic.trajectory import loop_trajectory
+    from loopy_tracker.motion_prior import MotionPrior
+    intr = SequenceSpec().intrinsics()
+    renderer = RoomRenderer(build_room(0), intr)
+    gt = loop_trajectory(300)[:2]
+    prior = MotionPrior('odometry', 'model', depth_max=6.0, model_voxel=0.01, model_depth_max=3.0)
+    prior.prepare()
+    made = prior._spare
+    assert made is not None
+    (rgb0, depth0), (rgb1, depth1) = (renderer.render(T)[:2] for T in gt)
+    prior.guess(rgb0, depth0, intr, [])                  # the first frame: the session keeps its start pose
+    T1 = prior.guess(rgb1, depth1, intr, [gt[0]])
+    assert prior._model.model is made and prior._spare is None
+    assert prior.measured and prior.model_failures == 0
+    assert np.linalg.norm(T1[:3, 3] - gt[1][:3, 3]) < 0.02    # the camera moved 3 cm: aligned to one frame
+
+
 def test_model_alignment_stays_within_its_block_budget_and_keeps_aligning():
     """Ten laps of a room grow an unbounded TSDF without end (bench/bench_soak.py); with a budget of blocks the
     model is rebuilt from its newest frames, stays under the budget, and still pulls a wrong guess in."""

@@ -74,3 +74,21 @@ def test_process_group_confines_a_child_before_it_starts(tmp_path):
     group.respawn(pinned)
     assert pinned.proc.wait(30) == 0
     assert (tmp_path / 'pinned.log').read_text().split() == [f'[{cpu}]'] * 2
+
+
+def test_process_group_lowers_a_background_childs_priority(tmp_path):
+    """Live, the mapper and the loop closer run below the tracker: their nice level is raised before they
+    start, and again when they are respawned."""
+    import os
+    import sys
+    from loopy_msgs_py.launcher import ProcessGroup
+    base = os.nice(0)
+    group = ProcessGroup(dict(os.environ), tmp_path)
+    probe = [sys.executable, '-c', 'import os; print(os.nice(0))']
+    low, normal = group.start('low', probe, nice=10), group.start('normal', probe)
+    assert low.proc.wait(30) == 0 and normal.proc.wait(30) == 0
+    assert int((tmp_path / 'low.log').read_text()) == min(base + 10, 19)
+    assert int((tmp_path / 'normal.log').read_text()) == base
+    group.respawn(low)
+    assert low.proc.wait(30) == 0
+    assert [int(v) for v in (tmp_path / 'low.log').read_text().split()] == [min(base + 10, 19)] * 2

@@ -18,8 +18,10 @@ def test_loopy_offline_writes_trajectory_map_mesh_renders_and_metrics(tmp_path, 
     assert metrics == json.loads(r.stdout)
     assert metrics['frames_tracked'] == 12 and metrics['points'] > 1000 and metrics['track_s_mean'] > 0
     assert metrics['tracking_mode'] == 'neural' and 'ate_rmse_m' in metrics
-    rows = (out / 'tracking.csv').read_text().splitlines()[2:]          # the header, then frame 0 (the start)
+    header, _, *rows = (out / 'tracking.csv').read_text().splitlines()   # the header, then frame 0 (the start)
+    assert header.split(',')[5:9] == ['iterations', 'track_s', 'step_m', 'step_deg']
     assert len(rows) == 11 and all(r.split(',')[5] == '3' for r in rows)  # the solver ran on every later frame
+    assert any(float(r.split(',')[7]) > 0 for r in rows)                  # and moved poses from the prior's
     stamps, poses = read_tum_trajectory(out / 'trajectory.txt')
     assert len(stamps) == 12 and abs(poses[0] - OPTICAL_IN_BASE).max() < 1e-9   # the base starts at the identity
     assert {p.name for p in (out / 'renders').iterdir()} == {

@@ -47,6 +47,7 @@ class Child:
     log: Path
     cmd: list
     cpus: set | None = None
+    nice: int = 0
     respawns: int = 0
 
 
@@ -66,9 +67,9 @@ class ProcessGroup:
             except (OSError, ValueError):
                 pass
 
-    def start(self, name: str, cmd: list[str], cpus: set | None = None) -> Child:
+    def start(self, name: str, cmd: list[str], cpus: set | None = None, nice: int = 0) -> Child:
         log = self.log_dir / f'{name}.log'
-        child = Child(name, self._spawn(log, cmd, 'w', cpus), log, cmd, cpus)
+        child = Child(name, self._spawn(log, cmd, 'w', cpus, nice), log, cmd, cpus, nice)
         self.children.append(child)
         self._write_pids()
         return child
@@ -76,15 +77,21 @@ class ProcessGroup:
     def respawn(self, child: Child) -> None:
         """Start a node again after it died (its log continues); nodes that keep state on disk resume."""
         child.respawns += 1
-        child.proc = self._spawn(child.log, child.cmd, 'a', child.cpus)
+        child.proc = self._spawn(child.log, child.cmd, 'a', child.cpus, child.nice)
         self._write_pids()
 
-    def _spawn(self, log: Path, cmd: list[str], mode: str, cpus: set | None = None) -> subprocess.Popen:
-        """``cpus`` confines the process before it starts, so the thread pools it creates fit them."""
+    def _spawn(self, log: Path, cmd: list[str], mode: str, cpus: set | None = None, nice: int = 0) -> subprocess.Popen:
+        """``cpus`` confines the process before it starts, so the thread pools it creates fit them; ``nice``
+        lowers its CPU priority (a background node yields the cores to the tracker)."""
         fh = open(log, mode)
-        pin = (lambda: os.sched_setaffinity(0, cpus)) if cpus else None
+
+        def before_exec() -> None:
+            if cpus:
+                os.sched_setaffinity(0, cpus)
+            if nice:
+                os.nice(nice)
         return subprocess.Popen(cmd, env=self.env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
-                                preexec_fn=pin)
+                                preexec_fn=before_exec if cpus or nice else None)
 
     def _write_pids(self) -> None:
         (self.log_dir / 'pids.json').write_text(json.dumps({c.name: c.proc.pid for c in self.children}) + '\n')
@@ -138,6 +145,10 @@ def run(a) -> int:
     lockstep = has_tracker and a.rate is None
 
     group = ProcessGroup(env, log_dir)
+    allowed = sorted(os.sched_getaffinity(0))
+    # live, the camera does not wait: the tracker has a CPU of its own, the mapper, the loop closer and the
+    # recorder share the rest, below it (docs/deviations.md 35)
+    background = {} if lockstep else {'cpus': set(allowed[1:]) or None, 'nice': a.background_nice}
     t0 = time.monotonic()
     rc = 0
     finalized = None
@@ -145,7 +156,7 @@ def run(a) -> int:
     try:
         group.start('recorder', [find_executable('bag_recorder_node'), '--ros-args',
                                             '-p', f'output:={out / "output.mcap"}',
-                                            '-p', f'exclude:={json.dumps(CAMERA_TOPICS)}'])
+                                            '-p', f'exclude:={json.dumps(CAMERA_TOPICS)}'], **background)
         if a.foxglove is not None:
             group.start('foxglove_bridge', [find_executable('foxglove_bridge_node'), '--ros-args',
                                             '-p', f'port:={a.foxglove}'])
@@ -159,15 +170,15 @@ def run(a) -> int:
             extra = ['-p', f'output_dir:={out}', '-p', f'image_transport:={a.image_transport}']
             if lockstep or exe != 'tracker_node':
                 extra += ['-p', 'input_qos:=reliable']
-            cpus = None
+            placement = background
             if exe == 'tracker_node':
                 extra += ['-p', f'lockstep:={str(lockstep).lower()}']
                 if a.tracking:
                     extra += ['-p', f'tracking_mode:={a.tracking}']
                 # Open3D's odometry sums in parallel (TBB, one thread per allowed CPU) in a run-dependent
                 # order; on one CPU the sums, and so a lockstep run, repeat exactly
-                cpus = {min(os.sched_getaffinity(0))} if lockstep else None
-            nodes.append(group.start(exe, [path, *ros_args, *extra], cpus))
+                placement = {'cpus': {allowed[0]}}
+            nodes.append(group.start(exe, [path, *ros_args, *extra], **placement))
         waits = [f'{topics.GROUND_TRUTH_POSE}=1']
         if present:
             color_topic = topics.COLOR_IMAGE + ('/compressed' if a.image_transport == 'compressed' else '')
@@ -324,6 +335,8 @@ def main(argv=None) -> int:
                    help='also serve the live output to the Foxglove app on ws://127.0.0.1:PORT (default 8765)')
     r.add_argument('--no-finalize', action='store_true', help='skip fusion, refinement and the mesh at the end')
     r.add_argument('--finalize-timeout', type=float, default=1800.0, help='seconds the mapper may take to finalize')
+    r.add_argument('--background-nice', type=int, default=10,
+                   help='live (--rate): the mapper and loop closer run at this nice level, below the tracker (0: same)')
     r.add_argument('--max-respawns', type=int, default=3, help='restarts allowed per node (each resumes from its checkpoint)')
     r.add_argument('--settle', type=float, default=2.0,
                    help='seconds between stopping one node and the next, for their last messages to land')

@@ -69,11 +69,12 @@ class ModelAlignment:
     REBUILD_FRAMES = 50
 
     def __init__(self, intr: Intrinsics, voxel: float, depth_max: float, depth_min: float = 0.1,
-                 max_blocks: int = 0):
+                 max_blocks: int = 0, model=None):
+        """``model``: an empty one made beforehand (``new_model``), else one is made here."""
         K = o3c.Tensor(intr.K.astype(np.float64))
         self.device = o3c.Device('CPU:0')
         self.voxel, self.depth_min, self.depth_max, self.max_blocks = voxel, depth_min, depth_max, max_blocks
-        self.model = self._new_model()
+        self.model = self._new_model() if model is None else model
         self.rebuilds = 0
         self.recent: deque = deque(maxlen=self.REBUILD_FRAMES)   # (depth, colour, pose in model) to rebuild from
         self.input = o3d.t.pipelines.slam.Frame(intr.height, intr.width, K, self.device)
@@ -84,7 +85,7 @@ class ModelAlignment:
         self.anchor: np.ndarray | None = None     # T_model<-world: the inverse of the first pose seen
 
     def _new_model(self):
-        return o3d.t.pipelines.slam.Model(self.voxel, 16, INITIAL_BLOCKS, o3c.Tensor(np.eye(4)), self.device)
+        return new_model(self.voxel)
 
     def _integrate(self, pose_in_model: np.ndarray) -> None:
         """The input frame into the model at this pose. A full model is rebuilt from the newest frames, newest
@@ -157,6 +158,12 @@ class ModelAlignment:
         return guess @ delta
 
 
+def new_model(voxel: float):
+    """An empty TSDF model. Making one allocates its whole hash map: 0.35 s on this machine, over 1 s beside
+    the mapper, which a live tracker cannot spend on its first frame."""
+    return o3d.t.pipelines.slam.Model(voxel, 16, INITIAL_BLOCKS, o3c.Tensor(np.eye(4)), o3c.Device('CPU:0'))
+
+
 class MotionPrior:
     def __init__(self, mode: str = 'constant_velocity', method: str = 'legacy',
                  iterations: tuple[int, ...] = (20, 10, 5), depth_min: float = 0.1, depth_max: float = 6.0,
@@ -169,6 +176,7 @@ class MotionPrior:
         self.mode, self.method, self.min_fitness = mode, method, min_fitness
         self.model_voxel, self.model_depth_max, self.model_max_blocks = model_voxel, model_depth_max, model_max_blocks
         self._model: ModelAlignment | None = None
+        self._spare = None        # an empty TSDF model made before the first frame (prepare)
         self.model_failures = 0
         self.iterations = tuple(int(i) for i in iterations)
         self.depth_min, self.depth_max = depth_min, depth_max
@@ -182,6 +190,16 @@ class MotionPrior:
             iteration_number_per_pyramid_level=o3d.utility.IntVector(list(self.iterations)),
             depth_min=depth_min, depth_max=depth_max)
         self._criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in self.iterations]
+
+    def prepare(self) -> None:
+        """Make, before the first frame comes, what the first frame (or the first new chain) would wait for."""
+        if self.mode == 'odometry' and self.method == 'model' and self._spare is None:
+            self._spare = new_model(self.model_voxel)
+
+    def _new_alignment(self, intr: Intrinsics) -> ModelAlignment:
+        model, self._spare = self._spare, None
+        return ModelAlignment(intr, self.model_voxel, self.model_depth_max, self.depth_min, self.model_max_blocks,
+                              model)
 
     @staticmethod
     def from_config(tc) -> 'MotionPrior':
@@ -245,8 +263,7 @@ class MotionPrior:
             if self.method != 'model':
                 return guess
             if self._model is None:
-                self._model = ModelAlignment(intr, self.model_voxel, self.model_depth_max, self.depth_min,
-                                             self.model_max_blocks)
+                self._model = self._new_alignment(intr)
             aligned = self._model.align(rgb_u8, depth_m, guess, poses[-1] if poses else None, self.min_fitness)
             if aligned is None and poses:
                 self.model_failures += 1
@@ -271,8 +288,7 @@ class MotionPrior:
         self._K = self._intrinsic(intr)
         self._prev_rgbd = self._rgbd(rgb, depth)
         if self.method == 'model':
-            self._model = ModelAlignment(intr, self.model_voxel, self.model_depth_max, self.depth_min,
-                                         self.model_max_blocks)
+            self._model = self._new_alignment(intr)
             self._model.resume(recent, first_pose)
 
     def lose(self) -> None:
@@ -297,8 +313,7 @@ class MotionPrior:
         if keep_model and self._model is not None:
             aligned = self._model.align(rgb_u8, depth_m, T, None, self.min_fitness)
             return T if aligned is None else aligned
-        self._model = ModelAlignment(intr, self.model_voxel, self.model_depth_max, self.depth_min,
-                                     self.model_max_blocks)
+        self._model = self._new_alignment(intr)
         self._model.anchor = np.linalg.inv(T)
         self._model._set_input(rgb_u8, depth_m)
         self._model.pending = True

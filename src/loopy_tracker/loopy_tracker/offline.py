@@ -115,9 +115,10 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
     capture_s = time.monotonic() - t0
     from loopy_msgs_py.evaluation.trajectory_metrics import write_tum_trajectory
     write_tum_trajectory(out / 'trajectory.txt', [x.stamp_ns * 1e-9 for x in tracker.frames], tracker.map_poses())
-    (out / 'tracking.csv').write_text('frame,stamp,submap,loss,valid_rays,iterations,track_s,fallback\n' + ''.join(
+    (out / 'tracking.csv').write_text('frame,stamp,submap,loss,valid_rays,iterations,track_s,step_m,step_deg,'
+                                      'fallback\n' + ''.join(
         f'{x.index},{x.stamp_ns * 1e-9:.6f},{x.submap_id},{x.loss:.6f},{x.valid_rays},{x.iterations},'
-        f'{x.track_s:.4f},{x.fallback}\n' for x in tracker.frames))
+        f'{x.track_s:.4f},{x.solver_step[0]:.5f},{x.solver_step[1]:.4f},{x.fallback}\n' for x in tracker.frames))
     if kept:
         write_submap_renders(out / 'renders', kept, mapper, cfg)
     stats, mesh = {}, None

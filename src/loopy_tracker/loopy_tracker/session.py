@@ -61,6 +61,7 @@ class TrackedFrame:
     status: str = 'tracking'    # 'tracking', 'relocalized', 'new_chain' or 'lost' (a lost frame has no pose)
     chain_start: bool = False   # starts a new chain's submap, not linked by odometry to the one before
     link: PlaceLink | None = None
+    solver_step: tuple = (0.0, 0.0)  # (m, deg): how far the solver moved the pose from the motion prior's
 
     @property
     def lost(self) -> bool:
@@ -89,6 +90,13 @@ class Model:
     decoders: Decoders
     submap_id: int
     stamp_ns: int
+
+
+def pose_step(A: np.ndarray, B: np.ndarray) -> tuple:
+    """(m, deg) between two camera poses: the centres' distance and the relative rotation's angle."""
+    R = A[:3, :3].T @ B[:3, :3]
+    angle = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))
+    return float(np.linalg.norm(B[:3, 3] - A[:3, 3])), float(angle)
 
 
 class TrackingSession:
@@ -193,6 +201,7 @@ class TrackingSession:
                 res = self.tracker.track(self.model.cloud, self.model.decoders, pf, guess)
             T, loss, valid, tracked, iters = res.T_wc, res.loss, res.valid_rays, True, res.iterations
             fallback = '' if res.converged else 'solver did not improve on the guess'
+            step = pose_step(guess, T)
             if res.converged and res.covariance is not None:
                 cov = res.covariance
         link = None
@@ -200,7 +209,10 @@ class TrackingSession:
         if k % self.cfg.tracking.reloc_keyframe_every == 0 and self.cfg.tracking.relocalization:
             link = self._link(rgb_u8, depth_m, intr)
             self.keyframes.add(k, rgb_u8, depth_m, intr, self.chains - 1)
-        return self._append(k, stamp_ns, T, tracked, loss, valid, iters, fallback, t0, cov, link=link)
+        f = self._append(k, stamp_ns, T, tracked, loss, valid, iters, fallback, t0, cov, link=link)
+        if tracked:
+            f.solver_step = step
+        return f
 
     def _predicted_motion(self, stamp_ns: int) -> np.ndarray | None:
         """T_prev<-cur by constant velocity over the last two frames, scaled to this frame's time gap; None after

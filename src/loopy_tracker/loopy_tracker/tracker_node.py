@@ -77,7 +77,7 @@ class TrackerNode(Node):
         self.cfg = cfg
         # lockstep: frame j is tracked against a model that includes every frame mapped before j - lag
         self.model_lag = cfg.tracking.lockstep_model_lag
-        self.session = TrackingSession(cfg, camera_start_pose(self.T_base_cam))
+        self.session = self._new_session(camera_start_pose(self.T_base_cam))
         checkpoint_dir = d('checkpoint_dir', str(Path(self.output_dir) / 'tracker' / 'checkpoint')
                            if self.output_dir else '')
         keep = ModelAlignment.REBUILD_FRAMES if cfg.tracking.odometry_method == 'model' else 1
@@ -135,6 +135,12 @@ class TrackerNode(Node):
         if self.checkpoint is not None and self.checkpoint.exists():
             self._resume()
 
+    def _new_session(self, start_pose: np.ndarray) -> TrackingSession:
+        """A session whose motion prior has made, before any frame comes, what its first frame would wait for."""
+        session = TrackingSession(self.cfg, start_pose)
+        session.prior.prepare()
+        return session
+
     def _resume(self) -> None:
         """A restarted tracker: the trajectory, schedule and motion prior of its checkpoint."""
         try:
@@ -142,7 +148,7 @@ class TrackerNode(Node):
             self.session.resume(frames, recent, self.checkpoint.load_keyframes())
         except (OSError, ValueError, KeyError) as exc:
             self.get_logger().error(f'checkpoint in {self.checkpoint.root} not readable ({exc!r}): starting empty')
-            self.session = TrackingSession(self.cfg, self.session.start_pose)
+            self.session = self._new_session(self.session.start_pose)
             return
         if frames:
             self.restored_stamps = {f.stamp_ns for f in frames}
@@ -274,7 +280,7 @@ class TrackerNode(Node):
         """A fresh session (submap ids from 0, the map anchored at the next frame's start pose) and no model,
         queued frame or correction of the old graph."""
         n = len(self.session.frames)
-        self.session = TrackingSession(self.cfg, self.session.start_pose)
+        self.session = self._new_session(self.session.start_pose)
         if self.checkpoint is not None:
             self.checkpoint.clear()
         self.restored_stamps.clear()
