@@ -56,6 +56,8 @@ def test_ctrl_c_stops_every_process_and_still_writes_metrics(tmp_path, ros_env, 
     assert proc.returncode == 130, stdout
     metrics = json.loads((out / 'metrics.json').read_text())
     assert 0 < metrics['frames_in'] < 24                     # the player reported how far it got
+    # the frames tracked before the stop have an image-to-pose latency (the player's send to the tracker's pose)
+    assert metrics['frames_tracked'] >= 1 and 0 < metrics['latency_p50_s'] <= metrics['latency_p95_s'] < 30
     ps = subprocess.run(['pgrep', '-f', str(small_bag)], capture_output=True, text=True)
     assert ps.stdout.strip() == '', 'a child process outlived the launcher'
 
@@ -92,3 +94,11 @@ def test_process_group_lowers_a_background_childs_priority(tmp_path):
     group.respawn(low)
     assert low.proc.wait(30) == 0
     assert [int(v) for v in (tmp_path / 'low.log').read_text().split()] == [min(base + 10, 19)] * 2
+
+
+def test_pose_latency_pairs_each_pose_with_its_frames_send():
+    from loopy_msgs_py.launcher import pose_latency
+    sent = [(100, 10.0), (200, 10.5), (300, 11.0), (400, 11.5)]
+    posed = [(100, 10.2), (300, 11.4), (999, 12.0)]          # 200 and 400 dropped; 999 never sent (a restart)
+    assert pose_latency(sent, posed) == {'latency_p50_s': 0.3, 'latency_p95_s': 0.39}
+    assert pose_latency(sent, []) == {}

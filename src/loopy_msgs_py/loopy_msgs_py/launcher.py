@@ -18,6 +18,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from . import topics
 from .presets import preset_file
 from .process_env import ros_environment
@@ -292,6 +294,17 @@ def finalize_map(env: dict, domain: int, timeout: float) -> dict | None:
         rclpy.shutdown(context=ctx)
 
 
+def pose_latency(published_at: list, posed_at: list) -> dict:
+    """Image-to-pose latency: from the player sending a frame's images to the tracker sending its pose (wall
+    clock, both on this machine), over the frames that got one; dropped and lost frames have none."""
+    sent = {int(s): t for s, t in published_at}
+    lat = [t - sent[int(s)] for s, t in posed_at if int(s) in sent]
+    if not lat:
+        return {}
+    p50, p95 = np.percentile(lat, [50, 95])
+    return {'latency_p50_s': round(float(p50), 4), 'latency_p95_s': round(float(p95), 4)}
+
+
 def collect_metrics(out: Path, wall_s: float, ran: list[str], missing: list[str]) -> dict:
     """metrics.json from what the run left: the player summary, output.mcap and the saved files."""
     from .outputs import extract_outputs
@@ -304,6 +317,9 @@ def collect_metrics(out: Path, wall_s: float, ran: list[str], missing: list[str]
     if stats.exists():        # frames_fallback, track_iters_mean, track_s_mean, tracking_mode
         m.update(json.loads(stats.read_text()))
     m['fps'] = round(m['frames_tracked'] / wall_s, 3) if wall_s > 0 else 0.0
+    posed = out / 'tracker' / 'posed_at.json'
+    if posed.exists():
+        m.update(pose_latency(summary.get('published_at', []), json.loads(posed.read_text())))
     # live mode keeps the newest frame only; rejected frames are counted apart (frames_rejected_by_reason), and so
     # are frames tracking lost (frames_lost: no pose, relocalization tried)
     m['frames_dropped'] = max(m['frames_in'] - m['frames_tracked'] - m.get('frames_rejected', 0)

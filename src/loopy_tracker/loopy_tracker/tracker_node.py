@@ -129,6 +129,7 @@ class TrackerNode(Node):
                                                    'odom_max_gap_s': self._set_odom_max_gap})
         self.diagnostics = NodeDiagnostics(self, 'tracking', self._health)
         self.t_track = 0.0
+        self.posed_at: list[tuple[int, float]] = []   # (image stamp ns, wall time its pose went out): latency
         self.get_logger().info(f'tracking on {self.device}, preset {cfg.preset}, init {cfg.tracking.init}, '
                                f'{cfg.tracking.iters} iterations x {cfg.tracking.pixels} pixels, '
                                f'{"lockstep" if self.lockstep else "live"}')
@@ -462,6 +463,7 @@ class TrackerNode(Node):
             stamp_ns, f.submap_id, f.T_local, f.schedule, f.chain_start,
             link.submap_id if link else -1, link.T_submap_cam if link else None)))
         self.pose_pub.publish(matrix_to_pose_stamped(f.T_wc, stamp, self.map_frame))
+        self.posed_at.append((stamp_ns, time.time()))
         self.odom_pub.publish(self._odometry(f, stamp))
         if self.tf_pubs is not None:
             self._publish_tf(f, stamp, self.camera_frame or self.input.frame_id or topics.CAMERA_OPTICAL_FRAME)
@@ -518,6 +520,7 @@ class TrackerNode(Node):
         stats = {**self.session.stats(), 'frames_superseded': self.dropped, 'frames_rejected': self.input.rejected,
                  'frames_rejected_by_reason': dict(self.input.rejected_by)}
         write_text(out / 'tracking_stats.json', json.dumps(stats, indent=2) + '\n')
+        write_text(out / 'posed_at.json', json.dumps(self.posed_at) + '\n')
 
 
 def main(args=None) -> int:

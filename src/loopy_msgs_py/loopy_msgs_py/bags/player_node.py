@@ -75,6 +75,7 @@ class BagPlayer(Node):
         self.progress_every, self.summary_path = int(p('progress_every')), p('summary_path')
         self.wall_start = None
         self.published_frames = 0
+        self.published_at: list[tuple[int, float]] = []   # (image stamp ns, wall time its images went out)
         self.done = False
         self.get_logger().info(f'{bag}: {self.n_frames} frames on {len(self.publishers_)} topics, '
                                f'rate {self.rate or "max"}, lockstep {self.lockstep}')
@@ -189,10 +190,11 @@ class BagPlayer(Node):
             if self.clock_pub is not None:
                 self.clock_pub.publish(Clock(clock=ns_to_stamp(stamp)))
             readers = self._image_readers()
+            prev_stamp, prev_msgs = self.frame_stamps.pop(stamp, stamp), (msgs, readers)
+            self.published_at.append((prev_stamp, time.time()))
             for out_topic, data in msgs:
                 self.publishers_[out_topic].publish(data)
             self.published_frames += 1
-            prev_stamp, prev_msgs = self.frame_stamps.pop(stamp, stamp), (msgs, readers)
             if self.progress_every and self.published_frames % self.progress_every == 0:
                 self.get_logger().info(f'frame {self.published_frames}/{self.n_frames}')
             spin_once(0.0)
@@ -206,7 +208,8 @@ class BagPlayer(Node):
         if self.summary_path:
             summary = {'frames_published': self.published_frames, 'frames_in_bag_range': self.n_frames,
                        'completed': self.done,
-                       'wall_s': time.monotonic() - self.wall_start if self.wall_start else 0.0}
+                       'wall_s': time.monotonic() - self.wall_start if self.wall_start else 0.0,
+                       'published_at': self.published_at}
             Path(self.summary_path).write_text(json.dumps(summary, indent=2) + '\n')
 
 
