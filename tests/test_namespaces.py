@@ -36,6 +36,10 @@ def test_two_namespaced_graphs_run_side_by_side(tmp_path, ros_env, small_bag, rc
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and min(sub.get_publisher_count() for sub in pose_subs.values()) < 1:
         time.sleep(0.1)
+    # that is this reader's side of the match; Fast DDS matches the writer's side on its own announcement, and a
+    # pose sent before then is not delivered (CI lost robot_b's first pose once the first frame stopped paying
+    # for the TSDF allocation, 0.35 s, that had left discovery the time)
+    time.sleep(2.0)
     players = {}
     for ns, (offset, duration) in FRAMES.items():
         waits = [f'{ns}{topics.COLOR_IMAGE}=2', f'{ns}{topics.TRACKED_FRAMES}=1', f'{ns}{topics.POSE}=1']

@@ -20,7 +20,8 @@ from loopy_msgs_py.process_env import ros_environment
 pytestmark = pytest.mark.timeout(3600)       # a test may include a 20-minute graph run
 EXPECTED = json.loads((REPO / 'bags' / 'expected' / f'{BUNDLED_BAG.name}.json').read_text())
 FRAMES = 300
-DDS_ONLY_KEYS = {'nodes_run', 'nodes_missing', 'processes', 'respawns', 'topics_recorded'}
+DDS_ONLY_KEYS = {'nodes_run', 'nodes_missing', 'processes', 'respawns', 'topics_recorded', 'latency_p50_s',
+                 'latency_p95_s'}
 
 
 def run_graph(tmp_path_factory, name, *extra, bag=BUNDLED_BAG, preset='cpu'):

@@ -178,7 +178,7 @@ def run(a) -> int:
                 if a.tracking:
                     extra += ['-p', f'tracking_mode:={a.tracking}']
                 # Open3D's odometry sums in parallel (TBB, one thread per allowed CPU) in a run-dependent
-                # order; on one CPU the sums, and so a lockstep run, repeat exactly
+                # order; on one CPU the sums, and so a lockstep run, repeat exactly (live: the CPU is its own)
                 placement = {'cpus': {allowed[0]}}
             nodes.append(group.start(exe, [path, *ros_args, *extra], **placement))
         waits = [f'{topics.GROUND_TRUTH_POSE}=1']
@@ -352,7 +352,8 @@ def main(argv=None) -> int:
     r.add_argument('--no-finalize', action='store_true', help='skip fusion, refinement and the mesh at the end')
     r.add_argument('--finalize-timeout', type=float, default=1800.0, help='seconds the mapper may take to finalize')
     r.add_argument('--background-nice', type=int, default=10,
-                   help='live (--rate): the mapper and loop closer run at this nice level, below the tracker (0: same)')
+                   help='live (--rate): the mapper, loop closer and recorder run at this nice level on the CPUs '
+                        'the tracker leaves (0: the tracker\'s priority)')
     r.add_argument('--max-respawns', type=int, default=3, help='restarts allowed per node (each resumes from its checkpoint)')
     r.add_argument('--settle', type=float, default=2.0,
                    help='seconds between stopping one node and the next, for their last messages to land')

@@ -7,7 +7,8 @@ Submaps, the mapping schedule, the motion prior and loop closure (``LoopCloserSe
 its worker thread as in the node; ``--deterministic`` waits for them at each submap boundary) and the end of
 capture (``MappingSession.finalize``: fusion, refinement, renders, mesh) are the product's. It writes what
 ``loopy-slam run`` writes (trajectory.txt, map.ply, mesh.ply, metrics.json with the same keys, less those only
-a DDS run has: nodes_run, nodes_missing, processes, respawns, topics_recorded). The SLAM never reads ground
+a DDS run has: nodes_run, nodes_missing, processes, respawns, topics_recorded, and the image-to-pose latency
+over the wire, latency_p50_s and latency_p95_s). The SLAM never reads ground
 truth: the base (x forward, z up) starts at the identity of map, and the scoring (``evaluation.run_score``)
 runs afterwards.
 """
