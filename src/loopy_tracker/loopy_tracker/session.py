@@ -21,6 +21,7 @@ from loopy_mapper.submap import needs_new_submap
 from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.corrections import correction_of
 from loopy_msgs_py.frames import OPTICAL_IN_BASE, camera_start_pose
+from loopy_msgs_py.rotation import rotation_angle_deg
 from loopy_msgs_py.mapping_schedule import FrameSchedule, MappingSchedule
 from loopy_msgs_py.slam_config import SlamConfig
 
@@ -94,9 +95,7 @@ class Model:
 
 def pose_step(A: np.ndarray, B: np.ndarray) -> tuple:
     """(m, deg) between two camera poses: the centres' distance and the relative rotation's angle."""
-    R = A[:3, :3].T @ B[:3, :3]
-    angle = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))
-    return float(np.linalg.norm(B[:3, 3] - A[:3, 3])), float(angle)
+    return float(np.linalg.norm(B[:3, 3] - A[:3, 3])), rotation_angle_deg(A[:3, :3].T @ B[:3, :3])
 
 
 class TrackingSession:
