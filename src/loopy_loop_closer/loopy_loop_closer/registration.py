@@ -28,18 +28,24 @@ class Constraint:
 
 @dataclass
 class Surface:
-    """A submap surface ready for registration: full-resolution points with normals, and the downsampled
+    """A submap surface ready for registration: the points ICP aligns, with normals, and the downsampled
     points with their FPFH features (computed once per submap, reused by every pair it is in)."""
     cloud: o3d.geometry.PointCloud
     down: o3d.geometry.PointCloud
     fpfh: object
 
     @staticmethod
-    def of(cloud: o3d.geometry.PointCloud, voxel: float = RegistrationConfig.voxel) -> 'Surface':
+    def of(cloud: o3d.geometry.PointCloud, voxel: float = RegistrationConfig.voxel,
+           icp_voxel: float = RegistrationConfig.icp_voxel) -> 'Surface':
+        """``icp_voxel`` > 0: ICP aligns the surface averaged over voxels of that size (positions and normals)
+        rather than every TSDF vertex (docs/deviations.md 36)."""
         if len(cloud.points) < RegistrationConfig.min_correspondences:
             return Surface(cloud, cloud, None)            # too small to register; register() says None
         if not cloud.has_normals():
             cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.05, max_nn=30))
+        if icp_voxel > 0:
+            cloud = cloud.voxel_down_sample(icp_voxel)
+            cloud.normalize_normals()
         down = cloud.voxel_down_sample(voxel)
         down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
         fpfh = REG.compute_fpfh_feature(down, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100))
@@ -49,7 +55,7 @@ class Surface:
 def registrable(surface: Surface | o3d.geometry.PointCloud, cfg: RegistrationConfig) -> Surface | None:
     """A Surface with its features, or None when it has too few points to register."""
     if not isinstance(surface, Surface):
-        surface = Surface.of(surface, cfg.voxel) if len(surface.points) >= cfg.min_correspondences else None
+        surface = Surface.of(surface, cfg.voxel, cfg.icp_voxel) if len(surface.points) >= cfg.min_correspondences else None
     if surface is None or len(surface.cloud.points) < cfg.min_correspondences:
         return None
     return surface

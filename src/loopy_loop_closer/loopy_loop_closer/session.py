@@ -136,7 +136,7 @@ class LoopCloserSession:
     def _surface(self, sid: int) -> Surface:
         rec = self.submaps[sid]
         if rec.features is None:          # two workers may both compute it; either result serves
-            rec.features = Surface.of(rec.cloud, self.cfg.registration.voxel)
+            rec.features = Surface.of(rec.cloud, self.cfg.registration.voxel, self.cfg.registration.icp_voxel)
         return rec.features
 
     def _register(self, source: int, target: int, kind: str, hint: np.ndarray | None = None):

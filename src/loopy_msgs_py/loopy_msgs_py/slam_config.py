@@ -156,6 +156,8 @@ class SubmapConfig:
 @dataclass
 class RegistrationConfig:
     voxel: float = tunable(0.05, 'm: FPFH / RANSAC downsampling', 'fpfh_voxel_m', lo=0.001, hi=1.0)
+    icp_voxel: float = tunable(0.0, 'm: ICP and information-matrix downsampling of the submap surfaces '
+                               '(0: their full TSDF resolution, as the paper)', 'icp_voxel_m', lo=0.0, hi=1.0)
     ransac_distance: float = tunable(0.075, 'm: RANSAC inlier distance (1.5 x voxel)', lo=0.0, hi=10.0)
     ransac_iterations: int = tunable(50000, 'RANSAC iterations (the supplementary: 50K / 0.95)',
                                      'ransac_iterations', lo=1, hi=100_000_000)
