@@ -1,6 +1,7 @@
 """Loop-closure timings on CPU: TSDF integration, surface extraction, BoW, registration, PGO.
 
 Run: .venv/bin/python bench/bench_loop_closure.py [--bag bags/synthetic_room_loop] [--submap-frames 10]
+     [--icp-voxel 0.02]
 Builds submap surfaces from the bag's frames with their ground-truth poses (timing only: the SLAM never does
 this), registers each submap with the next-but-one and the last with the first (the loop), and runs the pose
 graph over all of them. Prints seconds per operation.
@@ -27,6 +28,8 @@ def main() -> None:
     ap.add_argument('--submap-frames', type=int, default=10)
     ap.add_argument('--ransac-iterations', type=int, default=50000)
     ap.add_argument('--ransac-confidence', type=float, default=0.95)
+    ap.add_argument('--icp-voxel', type=float, default=0.02,
+                    help='m (the cpu preset; 0: every surface vertex, as the paper)')
     a = ap.parse_args()
     frames, _ = read_bag_frames(a.bag)
     frames = list(frames)
@@ -48,7 +51,8 @@ def main() -> None:
         places.add_keyframe(s, frames[s * a.submap_frames].rgb)
         places.query(s)
         t_bow.append(time.monotonic() - t0)
-    cfg = RegistrationConfig(ransac_iterations=a.ransac_iterations, ransac_confidence=a.ransac_confidence)
+    cfg = RegistrationConfig(ransac_iterations=a.ransac_iterations, ransac_confidence=a.ransac_confidence,
+                             icp_voxel=a.icp_voxel)
     graph = SubmapPoseGraph()
     t_reg, fits = [], []
     pairs = [(s, s - 1) for s in range(1, n)] + [(n - 1, 0)]
@@ -69,7 +73,7 @@ def main() -> None:
     print(f'{n} submaps of {a.submap_frames} frames, {pts:.0f} surface points each (5/512 m voxels)')
     print(f'TSDF integrate: {1e3 * np.mean(t_int):.1f} ms/frame; surface extraction {np.mean(t_ext):.3f} s/submap')
     print(f'BoW keyframe add + query: {1e3 * np.mean(t_bow):.1f} ms')
-    print(f'registration (FPFH + RANSAC {a.ransac_iterations}/{a.ransac_confidence} + ICP): '
+    print(f'registration (FPFH + RANSAC {a.ransac_iterations}/{a.ransac_confidence} + ICP at {a.icp_voxel} m): '
           f'{np.mean(t_reg):.2f} s mean, {np.max(t_reg):.2f} s max over {len(t_reg)} pairs '
           f'(mean fitness {np.mean(fits):.2f})')
     print(f'PGO ({len(graph.nodes())} nodes, {len(graph.loops)} loop edges): {1e3 * np.mean(t_pgo):.1f} ms')

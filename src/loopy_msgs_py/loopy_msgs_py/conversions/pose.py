@@ -18,14 +18,22 @@ from . import ConversionError
 OPTICAL_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
 
 
-def _check_matrix(T: np.ndarray) -> np.ndarray:
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4) or not np.isfinite(T).all():
-        raise ConversionError(f'expected a finite 4x4 matrix, got shape {T.shape}')
-    R = T[:3, :3]
-    if np.abs(R @ R.T - np.eye(3)).max() > 1e-4 or np.linalg.det(R) < 0:
+def _check_matrices(Ts) -> np.ndarray:
+    """(N, 4, 4) finite rigid transforms, checked together (a path converts all its poses at once)."""
+    T = np.asarray(Ts, dtype=np.float64)
+    if T.ndim != 3 or T.shape[1:] != (4, 4) or not np.isfinite(T).all():
+        raise ConversionError(f'expected finite 4x4 matrices, got shape {T.shape}')
+    R = T[:, :3, :3]
+    if len(T) and (np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max() > 1e-4 or (np.linalg.det(R) < 0).any()):
         raise ConversionError('the rotation block is not a proper rotation')
     return T
+
+
+def _pose(t: np.ndarray, q: np.ndarray) -> Pose:
+    pose = Pose()
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in t)
+    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (float(v) for v in q)
+    return pose
 
 
 def pose_to_matrix(pose: Pose) -> np.ndarray:
@@ -43,12 +51,10 @@ def pose_to_matrix(pose: Pose) -> np.ndarray:
 
 
 def matrix_to_pose(T: np.ndarray) -> Pose:
-    T = _check_matrix(T)
-    q = Rotation.from_matrix(T[:3, :3]).as_quat()
-    pose = Pose()
-    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in T[:3, 3])
-    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (float(v) for v in q)
-    return pose
+    if np.shape(T) != (4, 4):
+        raise ConversionError(f'expected a finite 4x4 matrix, got shape {np.shape(T)}')
+    T = _check_matrices([T])[0]
+    return _pose(T[:3, 3], Rotation.from_matrix(T[:3, :3]).as_quat())
 
 
 def pose_stamped_to_matrix(msg: PoseStamped) -> np.ndarray:
@@ -118,7 +124,13 @@ def matrices_to_path(stamps_sec, poses, frame_id: str = 'map', stamp: Time | Non
     msg.header.frame_id = frame_id
     if len(stamps_sec) != len(poses):
         raise ConversionError(f'{len(stamps_sec)} stamps for {len(poses)} poses')
-    msg.poses = [matrix_to_pose_stamped(T, sec_to_stamp(s), frame_id) for s, T in zip(stamps_sec, poses)]
+    P = _check_matrices(np.reshape(poses, (-1, 4, 4)) if len(poses) else np.zeros((0, 4, 4)))
+    quats = Rotation.from_matrix(P[:, :3, :3]).as_quat() if len(P) else np.zeros((0, 4))
+    msg.poses = []
+    for s, T, q in zip(stamps_sec, P, quats):      # one batched conversion, not one per pose per frame
+        ps = PoseStamped()
+        ps.header.stamp, ps.header.frame_id, ps.pose = sec_to_stamp(s), frame_id, _pose(T[:3, 3], q)
+        msg.poses.append(ps)
     if stamp is not None:
         msg.header.stamp = stamp
     elif msg.poses:
