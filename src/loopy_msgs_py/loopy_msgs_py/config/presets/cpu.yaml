@@ -21,7 +21,7 @@
     tracking_lr: 0.001
     tracking_lr_trans: 0.001
     mapping_iters: 30
-    mapping_first_iters: 200
+    mapping_first_iters: 150
     tracking_pixels: 1000
     tracking_pixel_sampling: gradient
     tracking_gradient_pool: 20000
