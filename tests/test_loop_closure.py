@@ -5,7 +5,7 @@ from scipy.spatial.transform import Rotation
 
 from loopy_loop_closer.place_recognition import PlaceRecognizer, orb_descriptors
 from loopy_loop_closer.pose_graph import SubmapPoseGraph
-from loopy_loop_closer.registration import Constraint, prefilter, register
+from loopy_loop_closer.registration import Constraint, Surface, prefilter, register
 from loopy_loop_closer.submap_surface import SubmapSurface
 from loopy_loop_closer.vocabulary import DEFAULT_VOCABULARY, Vocabulary
 from loopy_msgs_py.slam_config import RegistrationConfig
@@ -73,13 +73,19 @@ def surface(rend, intr, poses, offset=np.eye(4)):
     return s.point_cloud()
 
 
-def test_registration_recovers_a_known_drift_between_two_submap_surfaces(room):
+@pytest.mark.parametrize('icp_voxel', [0.0, 0.02])      # every surface vertex (the paper), the cpu preset's 2 cm
+def test_registration_recovers_a_known_drift_between_two_submap_surfaces(room, icp_voxel):
     rend, P, intr = room
     drift = pose((0.12, -0.04, 0.08), (1.0, 4.0, -2.0))
     src = surface(rend, intr, P[0:12:4])                 # submap s in the true frame
     tgt = surface(rend, intr, P[4:16:4], drift)          # submap t mapped in a drifted frame
     assert len(src.points) > 5000
-    c = register(src, tgt, 5, 0, RegistrationConfig())
+    cfg = RegistrationConfig(icp_voxel=icp_voxel)
+    if icp_voxel:
+        fine = Surface.of(src, cfg.voxel, icp_voxel).cloud
+        assert len(fine.points) < len(src.points) / 2
+        assert np.allclose(np.linalg.norm(np.asarray(fine.normals), axis=1), 1.0)
+    c = register(src, tgt, 5, 0, cfg)
     assert c is not None and c.fitness > 0.3
     err = np.linalg.inv(drift) @ c.transformation
     assert np.linalg.norm(err[:3, 3]) < 0.02
