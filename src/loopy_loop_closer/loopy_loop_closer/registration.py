@@ -55,7 +55,8 @@ class Surface:
 def registrable(surface: Surface | o3d.geometry.PointCloud, cfg: RegistrationConfig) -> Surface | None:
     """A Surface with its features, or None when it has too few points to register."""
     if not isinstance(surface, Surface):
-        surface = Surface.of(surface, cfg.voxel, cfg.icp_voxel) if len(surface.points) >= cfg.min_correspondences else None
+        enough = len(surface.points) >= cfg.min_correspondences
+        surface = Surface.of(surface, cfg.voxel, cfg.icp_voxel) if enough else None
     if surface is None or len(surface.cloud.points) < cfg.min_correspondences:
         return None
     return surface

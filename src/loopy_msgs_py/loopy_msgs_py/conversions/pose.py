@@ -51,9 +51,7 @@ def pose_to_matrix(pose: Pose) -> np.ndarray:
 
 
 def matrix_to_pose(T: np.ndarray) -> Pose:
-    if np.shape(T) != (4, 4):
-        raise ConversionError(f'expected a finite 4x4 matrix, got shape {np.shape(T)}')
-    T = _check_matrices([T])[0]
+    T = _check_matrices(np.asarray(T, dtype=np.float64)[None])[0]
     return _pose(T[:3, 3], Rotation.from_matrix(T[:3, :3]).as_quat())
 
 
@@ -124,7 +122,11 @@ def matrices_to_path(stamps_sec, poses, frame_id: str = 'map', stamp: Time | Non
     msg.header.frame_id = frame_id
     if len(stamps_sec) != len(poses):
         raise ConversionError(f'{len(stamps_sec)} stamps for {len(poses)} poses')
-    P = _check_matrices(np.reshape(poses, (-1, 4, 4)) if len(poses) else np.zeros((0, 4, 4)))
+    try:
+        P = np.asarray(poses, dtype=np.float64) if len(poses) else np.zeros((0, 4, 4))
+    except ValueError as exc:       # ragged input: numpy cannot stack it
+        raise ConversionError(f'expected 4x4 matrices: {exc}') from None
+    P = _check_matrices(P)
     quats = Rotation.from_matrix(P[:, :3, :3]).as_quat() if len(P) else np.zeros((0, 4))
     msg.poses = []
     for s, T, q in zip(stamps_sec, P, quats):      # one batched conversion, not one per pose per frame
