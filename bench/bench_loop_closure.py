@@ -28,8 +28,8 @@ def main() -> None:
     ap.add_argument('--submap-frames', type=int, default=10)
     ap.add_argument('--ransac-iterations', type=int, default=50000)
     ap.add_argument('--ransac-confidence', type=float, default=0.95)
-    ap.add_argument('--icp-voxel', type=float, default=0.02,
-                    help='m (the cpu preset; 0: every surface vertex, as the paper)')
+    ap.add_argument('--icp-voxel', type=float, default=0.0,
+                    help='m: icp_voxel_m (0, the presets: every surface vertex, as the paper; 0.02: deviation 36)')
     a = ap.parse_args()
     frames, _ = read_bag_frames(a.bag)
     frames = list(frames)

@@ -73,7 +73,7 @@ def surface(rend, intr, poses, offset=np.eye(4)):
     return s.point_cloud()
 
 
-@pytest.mark.parametrize('icp_voxel', [0.0, 0.02])      # every surface vertex (the paper), the cpu preset's 2 cm
+@pytest.mark.parametrize('icp_voxel', [0.0, 0.02])      # every surface vertex (the paper), the opt-in 2 cm
 def test_registration_recovers_a_known_drift_between_two_submap_surfaces(room, icp_voxel):
     rend, P, intr = room
     drift = pose((0.12, -0.04, 0.08), (1.0, 4.0, -2.0))
