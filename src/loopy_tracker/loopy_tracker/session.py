@@ -21,8 +21,8 @@ from loopy_mapper.submap import needs_new_submap
 from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.corrections import correction_of
 from loopy_msgs_py.frames import OPTICAL_IN_BASE, camera_start_pose
-from loopy_msgs_py.rotation import rotation_angle_deg
 from loopy_msgs_py.mapping_schedule import FrameSchedule, MappingSchedule
+from loopy_msgs_py.rotation import rotation_angle_deg
 from loopy_msgs_py.slam_config import SlamConfig
 
 from .motion_prior import MotionPrior
