@@ -73,7 +73,7 @@ def surface(rend, intr, poses, offset=np.eye(4)):
     return s.point_cloud()
 
 
-@pytest.mark.parametrize('icp_voxel', [0.0, 0.02])      # every surface vertex (the paper), the opt-in 2 cm
+@pytest.mark.parametrize('icp_voxel', [0.0, 0.02])      # every surface vertex (the paper), after an opt-in 2 cm stage
 def test_registration_recovers_a_known_drift_between_two_submap_surfaces(room, icp_voxel):
     rend, P, intr = room
     drift = pose((0.12, -0.04, 0.08), (1.0, 4.0, -2.0))
@@ -81,10 +81,13 @@ def test_registration_recovers_a_known_drift_between_two_submap_surfaces(room, i
     tgt = surface(rend, intr, P[4:16:4], drift)          # submap t mapped in a drifted frame
     assert len(src.points) > 5000
     cfg = RegistrationConfig(icp_voxel=icp_voxel)
+    s = Surface.of(src, cfg.voxel, icp_voxel)
+    assert len(s.cloud.points) == len(src.points)        # the final ICP and the information use every vertex
     if icp_voxel:
-        fine = Surface.of(src, cfg.voxel, icp_voxel).cloud
-        assert len(fine.points) < len(src.points) / 2
-        assert np.allclose(np.linalg.norm(np.asarray(fine.normals), axis=1), 1.0)
+        assert len(s.coarse.points) < len(src.points) / 2
+        assert np.allclose(np.linalg.norm(np.asarray(s.coarse.normals), axis=1), 1.0)
+    else:
+        assert s.coarse is None
     c = register(src, tgt, 5, 0, cfg)
     assert c is not None and c.fitness > 0.3
     err = np.linalg.inv(drift) @ c.transformation

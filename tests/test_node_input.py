@@ -4,6 +4,8 @@ import time
 
 import cv2
 import numpy as np
+import pytest
+import torch
 
 from loopy_msgs_py import topics
 from loopy_msgs_py.bags.bag_io import read_bag_frames
@@ -23,7 +25,7 @@ def stamp_of(k: int) -> int:
 class TrackerUnderTest:
     """A tracker_node process and this test's publishers of its colour, depth and camera_info inputs."""
 
-    def __init__(self, node, tmp_path, ros_env, transport='raw', extra=()):
+    def __init__(self, node, tmp_path, ros_env, transport='raw', extra=(), preset='cpu'):
         from geometry_msgs.msg import PoseStamped
         from sensor_msgs.msg import CameraInfo, CompressedImage, Image
         msg_type, suffixes = (Image, ('', '')) if transport == 'raw' else (CompressedImage, ('/compressed',
@@ -39,7 +41,7 @@ class TrackerUnderTest:
             self.matrices.append(pose_stamped_to_matrix(m))
         node.create_subscription(PoseStamped, topics.POSE, on_pose, q)
         self.log_path = tmp_path / 'tracker.log'
-        self.proc = start('tracker_node', '--params-file', str(preset_file('cpu')), '-p', 'input_qos:=reliable',
+        self.proc = start('tracker_node', '--params-file', str(preset_file(preset)), '-p', 'input_qos:=reliable',
                           '-p', 'lockstep:=true', '-p', 'model_timeout:=0.5', '-p', f'output_dir:={tmp_path}',
                           '-p', f'image_transport:={transport}', *extra, env=ros_env, log=self.log_path)
         writers = (self.color, self.depth, self.info)
@@ -166,6 +168,21 @@ def test_tracker_takes_compressed_transport(tmp_path, ros_env, small_bag, rclpy_
     log = tr.wait_for_poses(len(want))
     assert tr.poses == want, log
     assert 'input frame rejected' not in log, log
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason='this machine has a CUDA GPU')
+def test_the_cuda_preset_without_a_gpu_is_a_logged_error_and_the_tracker_runs_on_the_cpu(tmp_path, ros_env, small_bag,
+                                                                                       rclpy_node):  # noqa: F811
+    frames, intr = read_bag_frames(small_bag)
+    tr = TrackerUnderTest(rclpy_node, tmp_path, ros_env, preset='cuda')
+    tr.info.publish(intrinsics_to_camera_info(intr))
+    time.sleep(0.5)
+    for k in range(2):
+        tr.send(numpy_to_image(frames[k].rgb, 'rgb8'), depth_to_image(frames[k].depth, '16UC1'), stamp_of(k))
+    log = tr.wait_for_poses(2)
+    assert tr.poses == [stamp_of(0), stamp_of(1)], log
+    assert "device 'cuda' asked for, but torch sees no CUDA GPU here; running on the CPU" in log, log
+    assert 'tracking on cpu, preset cuda' in log, log
 
 
 def test_nodes_refuse_unknown_or_mistyped_parameters(tmp_path, ros_env):

@@ -67,3 +67,18 @@ def test_the_configuration_reference_is_generated_from_the_tree():
     from loopy_msgs_py.slam_config import markdown_table
     assert (REPO / 'docs' / 'configuration.md').read_text() == markdown_table(), \
         'docs/configuration.md is stale: python -m loopy_msgs_py.slam_config > docs/configuration.md'
+
+
+def test_a_device_this_machine_lacks_falls_back_to_the_cpu_with_the_reason():
+    import torch
+    from loopy_mapper.torch_device import resolve_device
+    assert resolve_device('cpu') == ('cpu', None)
+    device, error = resolve_device('tpu')
+    assert device == 'cpu' and "'tpu' is not a torch device" in error
+    if not torch.cuda.is_available():
+        device, error = resolve_device('cuda')
+        assert device == 'cpu' and 'no CUDA GPU' in error
+    else:
+        assert resolve_device('cuda') == ('cuda', None)
+        device, error = resolve_device(f'cuda:{torch.cuda.device_count()}')
+        assert device == 'cpu' and 'GPU(s)' in error

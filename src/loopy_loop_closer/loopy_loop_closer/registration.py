@@ -1,5 +1,6 @@
 """Loop edge constraints: coarse FPFH + RANSAC on downsampled submap surfaces, then point-to-plane ICP at
-full resolution, the edge's information matrix, and the prefilter of the paper's supplementary."""
+full resolution (optionally after a coarse ICP stage), the edge's information matrix, and the prefilter of the
+paper's supplementary."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -28,28 +29,31 @@ class Constraint:
 
 @dataclass
 class Surface:
-    """A submap surface ready for registration: the points ICP aligns, with normals, and the downsampled
-    points with their FPFH features (computed once per submap, reused by every pair it is in)."""
+    """A submap surface ready for registration: the points ICP aligns, with normals, the coarse ICP stage's
+    points, and the downsampled points with their FPFH features (computed once per submap, reused by every
+    pair it is in)."""
     cloud: o3d.geometry.PointCloud
     down: o3d.geometry.PointCloud
     fpfh: object
+    coarse: o3d.geometry.PointCloud | None = None   # None: ICP runs at full resolution only
 
     @staticmethod
     def of(cloud: o3d.geometry.PointCloud, voxel: float = RegistrationConfig.voxel,
            icp_voxel: float = RegistrationConfig.icp_voxel) -> 'Surface':
-        """``icp_voxel`` > 0: ICP aligns the surface averaged over voxels of that size (positions and normals)
-        rather than every TSDF vertex (docs/deviations.md 36)."""
+        """``icp_voxel`` > 0: ICP first aligns the surface averaged over voxels of that size (positions and
+        normals), then finishes on every TSDF vertex (docs/deviations.md 36)."""
         if len(cloud.points) < RegistrationConfig.min_correspondences:
             return Surface(cloud, cloud, None)            # too small to register; register() says None
         if not cloud.has_normals():
             cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.05, max_nn=30))
+        coarse = None
         if icp_voxel > 0:
-            cloud = cloud.voxel_down_sample(icp_voxel)
-            cloud.normalize_normals()
+            coarse = cloud.voxel_down_sample(icp_voxel)
+            coarse.normalize_normals()
         down = cloud.voxel_down_sample(voxel)
         down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
         fpfh = REG.compute_fpfh_feature(down, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100))
-        return Surface(cloud, down, fpfh)
+        return Surface(cloud, down, fpfh, coarse)
 
 
 def registrable(surface: Surface | o3d.geometry.PointCloud, cfg: RegistrationConfig) -> Surface | None:
@@ -88,11 +92,18 @@ def pull_in(source: Surface, target: Surface, start: np.ndarray, cfg: Registrati
 
 def refine_alignment(source: Surface, target: Surface, source_id: int, target_id: int, start: np.ndarray,
                      cfg: RegistrationConfig) -> Constraint | None:
-    """Point-to-plane ICP on the full-resolution surfaces from ``start``, and the edge's information matrix;
-    None when the result is degenerate (too little overlap)."""
+    """Point-to-plane ICP on the full-resolution surfaces from ``start`` (from the coarse stage's result where
+    both surfaces have one), and the edge's information matrix; None when the result is degenerate (too little
+    overlap)."""
+    def icp(a, b, T, iterations):
+        return REG.registration_icp(a, b, cfg.icp_distance, T, REG.TransformationEstimationPointToPlane(),
+                                    REG.ICPConvergenceCriteria(max_iteration=iterations))
+    iterations = cfg.icp_iterations
+    if source.coarse is not None and target.coarse is not None:
+        T = np.asarray(icp(source.coarse, target.coarse, start, iterations).transformation)
+        start, iterations = (T, cfg.icp_fine_iterations) if np.all(np.isfinite(T)) else (start, iterations)
     source, target = source.cloud, target.cloud
-    fine = REG.registration_icp(source, target, cfg.icp_distance, start, REG.TransformationEstimationPointToPlane(),
-                                REG.ICPConvergenceCriteria(max_iteration=cfg.icp_iterations))
+    fine = icp(source, target, start, iterations)
     T = np.asarray(fine.transformation)
     n_corr = len(fine.correspondence_set)
     fitness = n_corr / max(len(target.points), 1)

@@ -48,6 +48,7 @@ from loopy_msgs_py.slam_config import load_preset
 
 from .checkpoint import MapperCheckpoint
 from .mapping_session import MappingSession
+from .torch_device import default_device, resolve_device
 
 
 class MapperNode(Node):
@@ -55,7 +56,9 @@ class MapperNode(Node):
         super().__init__('mapper', allow_undeclared_parameters=True,
                          automatically_declare_parameters_from_overrides=True)
         d = lambda name, default: declare(self, name, default)  # noqa: E731
-        device = d('device', 'cuda' if torch.cuda.is_available() else 'cpu')
+        device, device_error = resolve_device(str(d('device', default_device())))
+        if device_error:
+            self.get_logger().error(device_error)
         torch.set_num_threads(max(int(d('threads', 1)), 1))
         self.output_dir = d('output_dir', '')
         self.save_dir = d('save_dir', str(Path(self.output_dir) / 'mapper') if self.output_dir else '')

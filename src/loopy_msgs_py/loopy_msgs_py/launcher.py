@@ -183,8 +183,13 @@ def run(a) -> int:
             nodes.append(group.start(exe, [path, *ros_args, *extra], **placement))
         waits = [f'{topics.GROUND_TRUTH_POSE}=1']
         if present:
-            color_topic = topics.COLOR_IMAGE + ('/compressed' if a.image_transport == 'compressed' else '')
-            waits += [f'{color_topic}={len(present)}']
+            # every node reads all three camera topics, and each topic's readers match on their own: waiting for
+            # the colour readers alone once let frame 0's camera_info go out before the mapper's reader matched,
+            # and the run stalled for the player's 120 s ack timeout (reliable, volatile: nothing is re-sent)
+            compressed = a.image_transport == 'compressed'
+            camera = (topics.COLOR_IMAGE + ('/compressed' if compressed else ''),
+                      topics.DEPTH_IMAGE + ('/compressedDepth' if compressed else ''), topics.COLOR_INFO)
+            waits += [f'{t}={len(present)}' for t in camera]
         if has_tracker:    # the recorder, mapper and loop closer must hear the first frame's messages
             readers = 1 + sum(exe in ('mapper_node', 'loop_closer_node') for _, exe, _, _ in present)
             waits += [f'{topics.POSE}=1', f'{topics.KEYFRAMES}=1', f'{topics.TRACKED_FRAMES}={readers}']

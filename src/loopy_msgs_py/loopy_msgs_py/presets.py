@@ -6,7 +6,7 @@ from pathlib import Path
 
 import yaml
 
-NAMES = ('replica', 'tum', 'scannet', 'cpu')
+NAMES = ('replica', 'tum', 'scannet', 'cpu', 'cuda')
 
 
 def preset_file(name: str) -> Path:

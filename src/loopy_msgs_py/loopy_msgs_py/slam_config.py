@@ -156,8 +156,8 @@ class SubmapConfig:
 @dataclass
 class RegistrationConfig:
     voxel: float = tunable(0.05, 'm: FPFH / RANSAC downsampling', 'fpfh_voxel_m', lo=0.001, hi=1.0)
-    icp_voxel: float = tunable(0.0, 'm: ICP and information-matrix downsampling of the submap surfaces '
-                               '(0: their full TSDF resolution, as the paper)', 'icp_voxel_m', lo=0.0, hi=1.0)
+    icp_voxel: float = tunable(0.0, 'm: voxel of a coarse ICP stage on the submap surfaces before the ICP on '
+                               'every vertex (0: none, as the paper)', 'icp_voxel_m', lo=0.0, hi=1.0)
     ransac_distance: float = tunable(0.075, 'm: RANSAC inlier distance (1.5 x voxel)', lo=0.0, hi=10.0)
     ransac_iterations: int = tunable(50000, 'RANSAC iterations (the supplementary: 50K / 0.95)',
                                      'ransac_iterations', lo=1, hi=100_000_000)
@@ -166,6 +166,8 @@ class RegistrationConfig:
     icp_distance: float = tunable(0.05, 'm: epsilon of the paper\'s correspondence sets (ICP, line process)',
                                   lo=0.0, hi=10.0)
     icp_iterations: int = tunable(30, 'point-to-plane ICP iterations', lo=1, hi=100_000)
+    icp_fine_iterations: int = tunable(5, 'ICP iterations on every vertex after the coarse stage (icp_voxel_m > 0)',
+                                       lo=1, hi=100_000)
     min_fitness: float = tunable(0.05, 'below this a registration is degenerate (no overlap) and dropped',
                                  lo=0.0, hi=1.0)
     min_correspondences: int = tunable(100, 'fewest ICP correspondences of a kept registration', lo=1, hi=10_000_000)
@@ -194,7 +196,7 @@ class LoopClosureConfig:
 
 @dataclass
 class SlamConfig:
-    preset: str = tunable('replica', 'the preset the configuration starts from: cpu, tum, replica, scannet',
+    preset: str = tunable('replica', 'the preset the configuration starts from: cpu, cuda, tum, replica, scannet',
                           'preset')
     device: str = tunable('cpu', 'torch device: cpu or cuda', 'device')
     seed: int = tunable(0, 'torch seed of the decoders and sampling', 'seed', lo=0, hi=2**31 - 1)

@@ -29,6 +29,7 @@ import torch
 from loopy_mapper.frame import prepare_frame
 from loopy_mapper.mapping_session import MappingSession
 from loopy_mapper.rendering import render_frame
+from loopy_mapper.torch_device import default_device, resolve_device
 from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.evaluation.run_score import finalize_metrics, score_run
 from loopy_msgs_py.output_files import write_image
@@ -177,7 +178,7 @@ def main(argv=None) -> int:
     ap.add_argument('source', help='dataset folder (TUM, Replica, ScanNet) or bag')
     ap.add_argument('--preset', default='cpu')
     ap.add_argument('--out', required=True)
-    ap.add_argument('--device', default='cuda' if torch.cuda.is_available() else 'cpu')
+    ap.add_argument('--device', default=default_device())
     ap.add_argument('--max-frames', type=int, default=0)
     ap.add_argument('--render-every', type=int, default=50, help='render every Nth frame (0: none)')
     ap.add_argument('--threads', type=int, default=0,
@@ -195,7 +196,10 @@ def main(argv=None) -> int:
         run_on_cpus(a.threads, sys.argv[1:] if argv is None else list(argv))
         torch.set_num_threads(a.threads)
     overrides = dict(kv.split('=', 1) for kv in a.set)
-    m = run_offline(a.source, Path(a.out), a.preset, a.device, a.max_frames, a.render_every, overrides=overrides,
+    device, device_error = resolve_device(a.device)
+    if device_error:
+        print(f'loopy-offline: {device_error}', file=sys.stderr)
+    m = run_offline(a.source, Path(a.out), a.preset, device, a.max_frames, a.render_every, overrides=overrides,
                     tracking=a.tracking, loop_closure=not a.no_loop_closure, deterministic=a.deterministic,
                     finalize=not a.no_finalize,
                     log=lambda s: print(s, file=sys.stderr))

@@ -30,6 +30,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray, Header
 
 from loopy_msgs_py import topics
+from loopy_mapper.torch_device import default_device, resolve_device
 from loopy_msgs_py.conversions import ConversionError
 from loopy_msgs_py.conversions.model import msg_to_cloud_state, multiarray_to_tensors
 from loopy_msgs_py.conversions.pose import (matrices_to_path, matrix_to_odometry, matrix_to_pose_stamped,
@@ -60,7 +61,9 @@ class TrackerNode(Node):
         super().__init__('tracker', allow_undeclared_parameters=True,
                          automatically_declare_parameters_from_overrides=True)
         d = lambda name, default: declare(self, name, default)  # noqa: E731
-        self.device = d('device', 'cuda' if torch.cuda.is_available() else 'cpu')
+        self.device, device_error = resolve_device(str(d('device', default_device())))
+        if device_error:
+            self.get_logger().error(device_error)
         torch.set_num_threads(max(int(d('threads', 1)), 1))
         self.output_dir = d('output_dir', '')
         self.lockstep = bool(d('lockstep', False))

@@ -30,6 +30,7 @@
     submap_translation_m: 0.3
     submap_rotation_deg: 20.0
     bow_top_k: 2
+    icp_voxel_m: 0.02
     min_submap_gap: 2
     prefilter: false
     sigma_min: 0.15
