@@ -309,3 +309,29 @@ def test_interpolated_features_are_continuous_where_the_nearest_points_change():
     assert switches > 50
     # 8 um steps: measured max / median 15.5 tapered, 3800 untapered (a jump is of the features' own scale)
     assert float(step.max()) < 100 * float(step.median()), (float(step.max()), float(step.median()))
+
+
+def test_colour_at_the_highest_weight_samples_decodes_only_those(scene, mapped):
+    """color_samples k: the colour decoder sees k samples per ray, the rendered colour stays a convex mix of
+    decoded colours near the full render, and k = samples is the full render."""
+    import dataclasses
+    cfg, m = mapped
+    f = frame_at(scene, cfg, 12)
+    pix = sample_pixels(f, 500, np.random.default_rng(3))
+    o, d = world_rays(f, scene[1][12], pix)
+    seen = []
+    rgb = m.decoders.rgb
+    m.decoders.rgb = lambda x, feat: (seen.append(len(x)), rgb(x, feat))[1]
+    try:
+        def render(k):
+            rc = dataclasses.replace(cfg.render, color_samples=k)
+            with torch.no_grad():
+                return render_rays(m.cloud, m.decoders, o, d, f.depth[torch.as_tensor(pix)], 2 * f.r_add[pix], rc)
+        full, two, same = render(0), render(2), render(cfg.render.samples)
+    finally:
+        m.decoders.rgb = rgb
+    assert seen[1] <= 2 * len(pix) < seen[0]
+    torch.testing.assert_close(same.color, full.color)
+    ok = full.valid & two.valid
+    assert (two.color[ok] - full.color[ok]).abs().mean() < 0.05
+    torch.testing.assert_close(two.depth, full.depth)

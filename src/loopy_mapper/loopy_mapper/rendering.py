@@ -70,9 +70,10 @@ def decode_and_composite(decoders: Decoders, x: torch.Tensor, z: torch.Tensor, f
     """x (R, S, 3), z (R, S), interpolated geometry features (R, S, C), sample_valid (R, S).
 
     ``color_features(i)`` gives the interpolated colour features of the flat sample indices i. The colour
-    decoder (the costly one) runs only on samples whose volume-rendering weight exceeds COLOR_WEIGHT_FLOOR;
-    what is left out changes a rendered colour by at most samples * floor, and cuts the colour decoder's work
-    to the one or two samples per ray at the surface."""
+    decoder runs only on samples whose volume-rendering weight exceeds COLOR_WEIGHT_FLOOR (what is left out
+    changes a rendered colour by at most samples * floor); in the thin band nearly every sample passes (99 %
+    on the bundled bag), so ``cfg.color_samples`` > 0 keeps only each ray's highest-weight samples and
+    renormalises their weights for the colour (docs/deviations.md 38)."""
     r, s = z.shape
     xf = x.reshape(-1, 3)
     raw = decoders.occupancy_logit(xf, f_geo.reshape(r * s, -1)).reshape(r, s)
@@ -80,11 +81,16 @@ def decode_and_composite(decoders: Decoders, x: torch.Tensor, z: torch.Tensor, f
     depth, var, w = composite(alpha, z)
     color = None
     if color_features is not None:
-        keep = torch.nonzero(w.detach().reshape(-1) > COLOR_WEIGHT_FLOOR).squeeze(1)
+        wc = w
+        if 0 < cfg.color_samples < s:
+            top = w.detach().topk(cfg.color_samples, dim=1).indices
+            wc = torch.zeros_like(w).scatter(1, top, w.gather(1, top))
+            wc = wc / wc.sum(1, keepdim=True).clamp(min=WEIGHT_SUM_FLOOR) * w.sum(1, keepdim=True)
+        keep = torch.nonzero(wc.detach().reshape(-1) > COLOR_WEIGHT_FLOOR).squeeze(1)
         rgb = xf.new_zeros(r * s, 3)
         if len(keep):
             rgb = rgb.index_put((keep,), decoders.rgb(xf[keep], color_features(keep)))
-        color = (w[..., None] * rgb.reshape(r, s, 3)).sum(1)
+        color = (wc[..., None] * rgb.reshape(r, s, 3)).sum(1)
     return RenderResult(depth, color, var, sample_valid.sum(1) >= cfg.min_valid_samples, w,
                         surface=surface_depth(alpha, z) if surface else None)
 

@@ -51,6 +51,8 @@ class RenderConfig:
     band_near: float = tunable(0.98, 'band start as a fraction of the guiding depth', lo=0.0, hi=1.0)
     band_far: float = tunable(1.02, 'band end as a fraction of the guiding depth', lo=1.0, hi=10.0)
     min_valid_samples: int = tunable(3, 'a ray with fewer non-empty samples is not rendered', lo=1, hi=1000)
+    color_samples: int = tunable(0, "colour decoded at each ray's this many highest-weight samples, their weights "
+                                 'renormalised (0: every sample, as the paper)', 'color_samples', lo=0, hi=1000)
     occupancy_scale: float = tunable(0.1, 'alpha = sigmoid(occupancy_scale * raw occupancy)', lo=1e-6, hi=1e3)
     # mapping (and decoder pretraining) centre each ray's band on the observed depth times (1 + u),
     # u ~ U(-train_jitter, train_jitter), so occupancy is right around the surface (docs/deviations.md)
