@@ -13,6 +13,13 @@ import torch
 from scipy.spatial import cKDTree
 
 
+
+def search_workers() -> int:
+    """The neighbour search runs on as many threads as torch: one in the capture's mapper (its CPU is shared
+    with the other nodes), all of the end of capture's, where it was half of every render on one thread."""
+    return max(torch.get_num_threads(), 1)
+
+
 @dataclass
 class Neighbours:
     """KNN of sample positions: indices into the cloud (-1 where none), per-query counts, and where each
@@ -99,7 +106,7 @@ class NeuralPointCloud:
         """For each location, whether an existing point lies within its radius."""
         if len(self) == 0:
             return np.zeros(len(x), bool)
-        d, _ = self.tree.query(x, k=1, distance_upper_bound=float(np.max(radius)))
+        d, _ = self.tree.query(x, k=1, distance_upper_bound=float(np.max(radius)), workers=search_workers())
         return d <= radius
 
     def neighbours(self, x: np.ndarray, radius: np.ndarray | float, k: int = 8) -> Neighbours:
@@ -109,7 +116,7 @@ class NeuralPointCloud:
         if len(self) == 0:
             return Neighbours(torch.full((q, k), -1, dtype=torch.long), torch.zeros(q, dtype=torch.long),
                               torch.full((q,), -1, dtype=torch.long), torch.from_numpy(radius.copy()))
-        d, idx = self.tree.query(x, k=k + 1, distance_upper_bound=float(radius.max()))
+        d, idx = self.tree.query(x, k=k + 1, distance_upper_bound=float(radius.max()), workers=search_workers())
         inside = d <= radius[:, None]
         idx = torch.from_numpy(np.where(inside, idx, -1)).long()
         return Neighbours(idx[:, :k], torch.from_numpy(inside[:, :k].sum(1)).long(), idx[:, k],

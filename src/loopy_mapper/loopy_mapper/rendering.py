@@ -12,7 +12,7 @@ from scipy.ndimage import distance_transform_edt
 from loopy_msgs_py.slam_config import RenderConfig
 
 from .decoders import Decoders
-from .neural_point_cloud import NeuralPointCloud
+from .neural_point_cloud import NeuralPointCloud, search_workers
 
 COLOR_WEIGHT_FLOOR = 1e-4
 
@@ -166,7 +166,8 @@ def colors_at(cloud: NeuralPointCloud, decoders: Decoders, x: np.ndarray, radius
     """(N, 3) uint8: the colour decoder at positions x (N, 3) from the colour features of their neighbours
     within ``radius`` (default: the query radius of the nearest point); black where none is in reach."""
     if radius is None:
-        radius = cloud.r_query[cloud.tree.query(x, k=1)[1]] if len(cloud) else np.zeros(len(x), np.float32)
+        radius = cloud.r_query[cloud.tree.query(x, k=1, workers=search_workers())[1]] if len(cloud) else \
+            np.zeros(len(x), np.float32)
     out = []
     with torch.no_grad():
         for s in range(0, len(x), chunk):
