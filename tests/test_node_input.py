@@ -170,6 +170,24 @@ def test_tracker_takes_compressed_transport(tmp_path, ros_env, small_bag, rclpy_
     assert 'input frame rejected' not in log, log
 
 
+@pytest.mark.parametrize('period,paths', [(0.0, [1, 2, 3]), (600.0, [1])])
+def test_the_path_goes_out_at_most_every_path_period(tmp_path, ros_env, small_bag, rclpy_node, period,
+                                                     paths):  # noqa: F811
+    """A whole path per frame grows with the run; path_period bounds how often it is rebuilt (0: every frame)."""
+    from nav_msgs.msg import Path as PathMsg
+    got = []
+    rclpy_node.create_subscription(PathMsg, topics.PATH, lambda m: got.append(len(m.poses)), topics.latched_qos())
+    frames, intr = read_bag_frames(small_bag)
+    tr = TrackerUnderTest(rclpy_node, tmp_path, ros_env, extra=('-p', f'path_period:={period}'))
+    tr.info.publish(intrinsics_to_camera_info(intr))
+    time.sleep(0.5)
+    for k in range(3):
+        tr.send(numpy_to_image(frames[k].rgb, 'rgb8'), depth_to_image(frames[k].depth, '16UC1'), stamp_of(k))
+    log = tr.wait_for_poses(3)
+    assert len(tr.poses) == 3, log
+    assert got == paths, (got, log)
+
+
 @pytest.mark.skipif(torch.cuda.is_available(), reason='this machine has a CUDA GPU')
 def test_the_cuda_preset_without_a_gpu_is_a_logged_error_and_the_tracker_runs_on_the_cpu(tmp_path, ros_env, small_bag,
                                                                                        rclpy_node):  # noqa: F811

@@ -36,7 +36,8 @@ def extract_outputs(out: Path) -> dict:
                 poses.append((stamp_to_sec(d.header.stamp), pose_stamped_to_matrix(d)))
         if last_path is not None:   # the final path carries the loop-closure-corrected poses
             stamps, mats = path_to_matrices(last_path.decode())
-            write_tum_trajectory(traj, stamps, mats)
+            later = [(s, T) for s, T in poses if len(stamps) == 0 or s > stamps[-1]]   # the path goes out at most 1 Hz
+            write_tum_trajectory(traj, list(stamps) + [s for s, _ in later], list(mats) + [T for _, T in later])
         elif poses:
             write_tum_trajectory(traj, [s for s, _ in poses], [T for _, T in poses])
     maps = [msg for msg in iter_bag(rec, {topics.MAP_CLOUD})]

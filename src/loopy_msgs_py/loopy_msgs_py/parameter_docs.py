@@ -15,6 +15,8 @@ DESCRIPTIONS = {
     'lockstep': 'track every frame in order and ack it (bag regression) instead of the newest only',
     'ack_topic': 'lockstep: where the tracker acks each frame for the player',
     'model_timeout': 's: lockstep wait for the model of the last mapped frame',
+    'path_period': 's: most time between /loopy/path messages while tracking (0 = every frame; a loop-closure '
+                   'correction publishes it at once)',
     'map_frame': 'TF frame of the map (z-up)',
     'odom_frame': 'TF frame of the continuous tracking',
     'base_frame': 'TF frame of the robot base',
@@ -35,5 +37,5 @@ DESCRIPTIONS = {
 
 RANGES = {
     'threads': (1, 256), 'finalize_threads': (1, 256), 'sync_slop': (0.0, 1.0),
-    'model_timeout': (0.0, 86400.0), 'odom_max_gap_s': (0.0, 10.0), 'max_pending_frames': (1, 100000),
+    'model_timeout': (0.0, 86400.0), 'path_period': (0.0, 3600.0), 'odom_max_gap_s': (0.0, 10.0), 'max_pending_frames': (1, 100000),
 }

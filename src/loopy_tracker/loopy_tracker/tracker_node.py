@@ -68,6 +68,8 @@ class TrackerNode(Node):
         self.output_dir = d('output_dir', '')
         self.lockstep = bool(d('lockstep', False))
         self.model_wait = float(d('model_timeout', 300.0))
+        self.path_period = float(d('path_period', 1.0))
+        self.path_sent = -float('inf')
         self.map_frame = d('map_frame', topics.MAP_FRAME)
         self.odom_frame = d('odom_frame', topics.ODOM_FRAME)
         self.base_frame = d('base_frame', topics.BASE_FRAME)
@@ -374,6 +376,9 @@ class TrackerNode(Node):
         return matrix_to_odometry(T_base, stamp, self.odom_frame, self.base_frame, cov, lin, ang)
 
     def _publish_path(self, stamp) -> None:
+        """Every tracked frame under the current corrections: at most every path_period seconds while tracking
+        (a whole path per frame grows with the run: 35 ms per 1000 poses), at once after a correction."""
+        self.path_sent = time.monotonic()
         frames = self.session.frames
         self.path_pub.publish(matrices_to_path([x.stamp_ns * 1e-9 for x in frames], self.session.map_poses(),
                                                self.map_frame, stamp))
@@ -470,7 +475,8 @@ class TrackerNode(Node):
         self.odom_pub.publish(self._odometry(f, stamp))
         if self.tf_pubs is not None:
             self._publish_tf(f, stamp, self.camera_frame or self.input.frame_id or topics.CAMERA_OPTICAL_FRAME)
-        self._publish_path(stamp)
+        if time.monotonic() - self.path_sent >= self.path_period:
+            self._publish_path(stamp)
         if self.lockstep and stamp_ns not in self.acked_early:
             self.ack_pub.publish(Header(stamp=stamp))
         self.acked_early.discard(stamp_ns)
