@@ -13,7 +13,6 @@ import torch
 from scipy.spatial import cKDTree
 
 
-
 def search_workers() -> int:
     """The neighbour search runs on as many threads as torch: one in the capture's mapper (its CPU is shared
     with the other nodes), all of the end of capture's, where it was half of every render on one thread."""
