@@ -7,6 +7,7 @@ import xml.etree.ElementTree as ET
 import pytest
 
 from conftest import REPO, VENV_BIN
+from loopy_msgs_py.presets import NAMES
 
 PACKAGES = ['loopy_msgs_py', 'loopy_tracker', 'loopy_mapper', 'loopy_loop_closer']
 
@@ -34,7 +35,7 @@ def test_colcon_build_and_run_installed_executable(tmp_path, ros_env, small_bag)
         assert (ws / 'install' / pkg / 'share' / pkg / 'package.xml').exists()
         assert (ws / 'install' / pkg / 'share' / 'ament_index' / 'resource_index' / 'packages' / pkg).exists()
     presets = ws / 'install' / 'loopy_msgs_py' / 'share' / 'loopy_msgs_py' / 'config'
-    assert {p.name for p in presets.glob('*.yaml')} == {'cpu.yaml', 'replica.yaml', 'scannet.yaml', 'tum.yaml'}
+    assert {p.name for p in presets.glob('*.yaml')} == {f'{name}.yaml' for name in NAMES}
     exe = ws / 'install' / 'loopy_msgs_py' / 'lib' / 'loopy_msgs_py' / 'bag_player_node'
     assert exe.exists()
     # what `ros2 run loopy_msgs_py bag_player_node` runs, after sourcing the workspace
