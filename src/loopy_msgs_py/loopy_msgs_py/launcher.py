@@ -32,8 +32,7 @@ GRAPH_NODES = [  # (package, executable, role)
 RESPAWN = {'tracker_node', 'mapper_node', 'loop_closer_node'}   # they resume from their checkpoints on restart
 # what a node resumes from: an earlier run's would come back into this one
 CHECKPOINTS = ('tracker/checkpoint', 'mapper/checkpoint', 'loop_closer')
-CAMERA_TOPICS = [topics.COLOR_IMAGE, topics.DEPTH_IMAGE, topics.COLOR_IMAGE + '/compressed',
-                 topics.DEPTH_IMAGE + '/compressedDepth', topics.COLOR_INFO, topics.CLOCK]
+CAMERA_TOPICS = sorted({*topics.camera_topics('raw'), *topics.camera_topics('compressed'), topics.CLOCK})
 
 
 def find_executable(name: str) -> str | None:
@@ -186,10 +185,7 @@ def run(a) -> int:
             # every node reads all three camera topics, and each topic's readers match on their own: waiting for
             # the colour readers alone once let frame 0's camera_info go out before the mapper's reader matched,
             # and the run stalled for the player's 120 s ack timeout (reliable, volatile: nothing is re-sent)
-            compressed = a.image_transport == 'compressed'
-            camera = (topics.COLOR_IMAGE + ('/compressed' if compressed else ''),
-                      topics.DEPTH_IMAGE + ('/compressedDepth' if compressed else ''), topics.COLOR_INFO)
-            waits += [f'{t}={len(present)}' for t in camera]
+            waits += [f'{t}={len(present)}' for t in topics.camera_topics(a.image_transport)]
         if has_tracker:    # the recorder, mapper and loop closer must hear the first frame's messages
             readers = 1 + sum(exe in ('mapper_node', 'loop_closer_node') for _, exe, _, _ in present)
             waits += [f'{topics.POSE}=1', f'{topics.KEYFRAMES}=1', f'{topics.TRACKED_FRAMES}={readers}']

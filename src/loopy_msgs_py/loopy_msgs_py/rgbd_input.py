@@ -28,7 +28,8 @@ from .time_sync import ApproximateTimeSynchronizer, header_stamp_ns
 from .undistortion import Undistortion
 
 FrameCallback = Callable[[int, np.ndarray, np.ndarray, object], None]
-TRANSPORTS = {'raw': (Image, '', ''), 'compressed': (CompressedImage, '/compressed', '/compressedDepth')}
+TRANSPORTS = {'raw': (Image, '', ''),
+              'compressed': (CompressedImage, topics.COMPRESSED_SUFFIX['color'], topics.COMPRESSED_SUFFIX['depth'])}
 REJECT_REASONS = ('decode', 'encoding', 'size_mismatch', 'camera_info_size', 'stamp_not_newer', 'no_valid_depth',
                   'camera_info_invalid', 'held_too_long')
 LOG_EVERY_S = 10.0

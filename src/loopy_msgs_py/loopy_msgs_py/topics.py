@@ -9,6 +9,14 @@ DEPTH_IMAGE = '/camera/depth/image_raw'
 COLOR_INFO = '/camera/color/camera_info'
 GROUND_TRUTH_POSE = '/ground_truth/pose'
 CLOCK = '/clock'
+# image_transport's compressed twins of the colour and depth topics
+COMPRESSED_SUFFIX = {'color': '/compressed', 'depth': '/compressedDepth'}
+
+
+def camera_topics(transport: str = 'raw') -> tuple[str, str, str]:
+    """The colour, depth and camera_info topics a node reads under ``transport`` (raw or compressed)."""
+    suffix = COMPRESSED_SUFFIX if transport == 'compressed' else {'color': '', 'depth': ''}
+    return COLOR_IMAGE + suffix['color'], DEPTH_IMAGE + suffix['depth'], COLOR_INFO
 
 # Graph outputs and internal traffic.
 POSE = '/loopy/pose'

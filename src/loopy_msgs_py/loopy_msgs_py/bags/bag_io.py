@@ -32,7 +32,7 @@ from ..conversions.pose import matrix_to_pose_stamped, pose_stamped_to_matrix, s
 from ..datasets.frame import Frame, RGBDDataset
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
-COMPRESSED_SUFFIX = {'color': '/compressed', 'depth': '/compressedDepth'}
+
 
 def get_message(msgtype: str) -> type:
     """The rclpy class of 'pkg/msg/Name' (rosidl_runtime_py is not installable here)."""
@@ -131,10 +131,10 @@ def write_dataset_bag(dataset: RGBDDataset, out: str | Path, storage: str = 'mca
             ns = stamp_to_ns(stamp)
             color, depth, info = frame_messages(f.rgb, f.depth, dataset.intrinsics, stamp, frame_id, compressed_images,
                                                 color_format, jpeg_quality, depth_encoding)
-            suffix = COMPRESSED_SUFFIX if compressed_images else {'color': '', 'depth': ''}
-            bag.write(topics.COLOR_IMAGE + suffix['color'], color, ns)
-            bag.write(topics.DEPTH_IMAGE + suffix['depth'], depth, ns)
-            bag.write(topics.COLOR_INFO, info, ns)
+            color_topic, depth_topic, info_topic = topics.camera_topics('compressed' if compressed_images else 'raw')
+            bag.write(color_topic, color, ns)
+            bag.write(depth_topic, depth, ns)
+            bag.write(info_topic, info, ns)
             if f.gt_pose is not None:
                 bag.write(topics.GROUND_TRUTH_POSE, matrix_to_pose_stamped(f.gt_pose, stamp, topics.MAP_FRAME), ns)
             if progress:
@@ -210,14 +210,14 @@ def header_stamp_ns(cdr: bytes) -> int | None:
 
 def image_stamps(path: str | Path) -> list[int]:
     """Sorted header stamps (ns, exact) of the colour images: what read_bag_frames' float seconds round."""
-    color_topics = {topics.COLOR_IMAGE, topics.COLOR_IMAGE + COMPRESSED_SUFFIX['color']}
+    color_topics = {topics.COLOR_IMAGE, topics.COLOR_IMAGE + topics.COMPRESSED_SUFFIX['color']}
     return sorted({header_stamp_ns(m.data) for m in iter_bag(path, color_topics)})
 
 
 def read_bag_frames(path: str | Path) -> tuple[list[Frame], Intrinsics | None]:
     """All frames of a camera bag, joined by exact header stamp (raw or compressed image topics)."""
-    color_topics = {topics.COLOR_IMAGE, topics.COLOR_IMAGE + COMPRESSED_SUFFIX['color']}
-    depth_topics = {topics.DEPTH_IMAGE, topics.DEPTH_IMAGE + COMPRESSED_SUFFIX['depth']}
+    color_topics = {topics.COLOR_IMAGE, topics.COLOR_IMAGE + topics.COMPRESSED_SUFFIX['color']}
+    depth_topics = {topics.DEPTH_IMAGE, topics.DEPTH_IMAGE + topics.COMPRESSED_SUFFIX['depth']}
     colors, depths, poses = {}, {}, {}
     intr = None
     for m in iter_bag(path, color_topics | depth_topics | {topics.COLOR_INFO, topics.GROUND_TRUTH_POSE}):

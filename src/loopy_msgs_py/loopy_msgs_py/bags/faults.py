@@ -21,7 +21,7 @@ from .. import topics
 from ..conversions.image import numpy_to_image
 from ..conversions.pose import matrix_to_pose_stamped, ns_to_stamp
 from ..datasets.frame import Frame
-from .bag_io import COMPRESSED_SUFFIX, BagWriter, frame_messages, image_stamps, read_bag_frames
+from .bag_io import BagWriter, frame_messages, image_stamps, read_bag_frames
 
 CAMERA_INFO_LATE_S = 3.0
 GAP_S = 2.0
@@ -281,15 +281,15 @@ def write_fault_bags(source: str | Path, out_dir: str | Path, at: int | None = N
             continue
         spec, emits = make(src)
         path = out_dir / name
-        suffix = COMPRESSED_SUFFIX if spec.transport == 'compressed' else {'color': '', 'depth': ''}
+        color_topic, depth_topic, _ = topics.camera_topics(spec.transport)
         log_ns = -1
         with BagWriter(path, compress=True) as bag:
             for e in emits:
                 # bag (log) time follows the stamps where they move forward, and the order of emission where
                 # they do not, so that a player replays the faulty stamps in the faulty order
                 log_ns = e.stamp_ns if e.stamp_ns > log_ns else log_ns + src.dt
-                bag.write(topics.COLOR_IMAGE + suffix['color'], e.color, log_ns)
-                bag.write(topics.DEPTH_IMAGE + suffix['depth'], e.depth, log_ns)
+                bag.write(color_topic, e.color, log_ns)
+                bag.write(depth_topic, e.depth, log_ns)
                 if e.info is not None:
                     bag.write(topics.COLOR_INFO, e.info, log_ns)
                 if e.gt is not None:

@@ -24,7 +24,7 @@ from .. import topics
 from ..conversions import ConversionError
 from ..conversions.pose import ns_to_stamp, stamp_to_ns
 from ..node_runtime import run_node
-from .bag_io import (COMPRESSED_SUFFIX, IMAGE_TYPES, bag_topics, decompressed, get_message, header_stamp_ns, iter_bag,
+from .bag_io import (IMAGE_TYPES, bag_topics, decompressed, get_message, header_stamp_ns, iter_bag,
                      latched_topics)
 
 
@@ -91,7 +91,7 @@ class BagPlayer(Node):
 
     def _replayed_as(self, topic: str, msgtype: str) -> tuple[str, str]:
         if self.decompress and msgtype == 'sensor_msgs/msg/CompressedImage':
-            for suffix in COMPRESSED_SUFFIX.values():
+            for suffix in topics.COMPRESSED_SUFFIX.values():
                 if topic.endswith(suffix):
                     return topic[:-len(suffix)], 'sensor_msgs/msg/Image'
         return topic, msgtype
