@@ -221,7 +221,7 @@ def test_player_streams_a_long_bag_in_bounded_memory(tmp_path, ros_env, small_se
     stays under 500 MB (it held every decoded frame before). The frames are the small sequence's, upscaled,
     encoded once and written again and again at 30 Hz."""
     import cv2
-    from loopy_msgs_py.bags.bag_io import COMPRESSED_SUFFIX, BagWriter
+    from loopy_msgs_py.bags.bag_io import BagWriter
     from loopy_msgs_py.conversions.image import numpy_to_compressed
     from loopy_msgs_py.conversions.pose import ns_to_stamp
     ds = open_dataset(small_sequence)
@@ -232,8 +232,7 @@ def test_player_streams_a_long_bag_in_bounded_memory(tmp_path, ros_env, small_se
     with BagWriter(bag) as writer:
         for i in range(2000):
             ns = 1_700_000_000_000_000_000 + i * 33_333_333
-            for topic, msg in zip((topics.COLOR_IMAGE + COMPRESSED_SUFFIX['color'],
-                                   topics.DEPTH_IMAGE + COMPRESSED_SUFFIX['depth']), encoded[i % len(encoded)]):
+            for topic, msg in zip(topics.camera_topics('compressed')[:2], encoded[i % len(encoded)]):
                 msg.header.stamp = ns_to_stamp(ns)
                 writer.write(topic, msg, ns)
     player = start('bag_player_node', '-p', f'bag:={bag}', '-p', 'rate:=0.0', '-p', 'publish_clock:=false',
