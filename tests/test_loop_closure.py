@@ -119,6 +119,28 @@ def test_a_loop_whose_ransac_rotation_disagrees_with_the_estimate_skips_icp(room
     assert session.stats.loops_implausible == 1 and session.stats.loops_registered == 0
 
 
+def test_an_odometry_edge_is_the_identity_weighted_by_the_overlap_at_the_identity(room):
+    """The paper's odometry edge (identity constraint between adjacent submaps): no registration runs, its
+    information is the correspondences' at the identity, as ICP's would be for submaps in one frame; submaps that
+    do not overlap give none (the pose graph then chains them weakly)."""
+    from loopy_loop_closer.session import LoopCloserSession, SubmapRecord
+    from loopy_msgs_py.slam_config import LoopClosureConfig
+    rend, P, intr = room
+    session = LoopCloserSession(LoopClosureConfig(), Vocabulary.load(DEFAULT_VOCABULARY))
+    far = pose((3.0, 0.0, 0.0))
+    for sid, cloud in ((1, surface(rend, intr, P[4:16:4])), (0, surface(rend, intr, P[0:12:4])),
+                       (2, surface(rend, intr, P[8:20:4], far))):
+        session.submaps[sid] = SubmapRecord(sid, np.eye(4), None, cloud)
+    kind, c, _ = session._register(1, 0, 'odometry')
+    assert kind == 'odometry' and np.array_equal(c.transformation, np.eye(4)) and c.fitness > 0.3
+    cfg = RegistrationConfig()
+    icp = register(session.submaps[1].cloud, session.submaps[0].cloud, 1, 0, cfg)
+    assert np.linalg.norm(icp.transformation[:3, 3]) < 0.005           # ICP would have stayed at the identity
+    np.testing.assert_allclose(c.information, icp.information, rtol=0.05, atol=1.0)
+    assert session._register(2, 1, 'odometry')[1] is None
+    assert all(rec.features is None for rec in session.submaps.values())    # no FPFH for an odometry edge
+
+
 def test_a_place_link_is_refined_by_icp_from_the_trackers_pose_and_places_its_chain(room):
     """A place link (the tracker's registration of a frame of submap 5 against a keyframe of submap 0, here 5 cm
     / 2 deg off the truth) becomes a loop edge by ICP from it, without RANSAC, and is trusted alone to place submap 5's

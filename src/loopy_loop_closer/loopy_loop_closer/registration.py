@@ -115,6 +115,25 @@ def refine_alignment(source: Surface, target: Surface, source_id: int, target_id
     return Constraint(source_id, target_id, T, np.asarray(info), fitness, float(fine.inlier_rmse))
 
 
+def identity_constraint(source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud, source_id: int,
+                        target_id: int, cfg: RegistrationConfig) -> Constraint | None:
+    """The paper's odometry edge between adjacent submaps: an identity constraint (a submap starts in its
+    predecessor's frame), weighted by the information of the surfaces' correspondences at the identity; None
+    when they barely overlap. No registration: its transformation would not be used."""
+    if len(source.points) < cfg.min_correspondences or len(target.points) < cfg.min_correspondences:
+        return None
+    I = np.eye(4)
+    overlap = REG.evaluate_registration(source, target, cfg.icp_distance, I)
+    n_corr = len(overlap.correspondence_set)
+    fitness = n_corr / max(len(target.points), 1)
+    if n_corr < cfg.min_correspondences or fitness < cfg.min_fitness:
+        return None
+    info = REG.get_information_matrix_from_point_clouds(source, target, cfg.icp_distance, I)
+    if not np.all(np.isfinite(info)) or np.linalg.matrix_rank(info) < 6:
+        return None
+    return Constraint(source_id, target_id, I, np.asarray(info), fitness, float(overlap.inlier_rmse))
+
+
 def register(source: Surface | o3d.geometry.PointCloud, target: Surface | o3d.geometry.PointCloud,
              source_id: int, target_id: int, cfg: RegistrationConfig = RegistrationConfig()) -> Constraint | None:
     """T mapping ``source`` onto ``target`` (both in their own submap frames), or None when degenerate."""

@@ -24,8 +24,8 @@ from loopy_msgs_py.slam_config import LoopClosureConfig
 
 from .place_recognition import PlaceRecognizer
 from .pose_graph import PGOResult, SubmapPoseGraph
-from .registration import (Constraint, Surface, coarse_alignment, prefilter, pull_in, refine_alignment,
-                           registrable)
+from .registration import (Constraint, Surface, coarse_alignment, identity_constraint, prefilter, pull_in,
+                           refine_alignment, registrable)
 from .submap_surface import SubmapSurface
 from .vocabulary import Vocabulary
 
@@ -140,12 +140,16 @@ class LoopCloserSession:
         return rec.features
 
     def _register(self, source: int, target: int, kind: str, hint: np.ndarray | None = None):
-        """One edge. A loop whose RANSAC rotation already disagrees with the current estimate by more than
+        """One edge. An odometry edge is the paper's identity constraint, weighted at the identity (no
+        registration). A loop whose RANSAC rotation already disagrees with the current estimate by more than
         max_rotation_deg + COARSE_ROTATION_MARGIN_DEG skips ICP (most of the cost): ICP refines locally and
         would not bring it back, and poll() would reject it as implausible anyway. A place link (``hint``)
         starts ICP from the tracker's pose instead of RANSAC, and is kept only if ICP stays near it."""
         t0 = time.monotonic()
         cfg = self.cfg.registration
+        if kind == 'odometry':
+            return kind, identity_constraint(self.submaps[source].cloud, self.submaps[target].cloud, source, target,
+                                             cfg), time.monotonic() - t0
         src, tgt = registrable(self._surface(source), cfg), registrable(self._surface(target), cfg)
         c = None
         if src is not None and tgt is not None and hint is not None:
