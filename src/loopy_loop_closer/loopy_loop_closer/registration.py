@@ -20,7 +20,7 @@ class Constraint:
     transformation: np.ndarray          # source frame -> target frame
     information: np.ndarray             # 6x6
     fitness: float                      # inlier correspondences / points in the target
-    rmse: float
+    rmse: float                         # ICP's inlier RMSE (NaN for an odometry edge: nothing is registered)
 
     @property
     def translation(self) -> float:
@@ -122,16 +122,14 @@ def identity_constraint(source: o3d.geometry.PointCloud, target: o3d.geometry.Po
     when they barely overlap. No registration: its transformation would not be used."""
     if len(source.points) < cfg.min_correspondences or len(target.points) < cfg.min_correspondences:
         return None
-    I = np.eye(4)
-    overlap = REG.evaluate_registration(source, target, cfg.icp_distance, I)
-    n_corr = len(overlap.correspondence_set)
+    info = np.asarray(REG.get_information_matrix_from_point_clouds(source, target, cfg.icp_distance, np.eye(4)))
+    n_corr = int(round(info[5, 5]))             # each correspondence adds 1 to every translation diagonal entry
     fitness = n_corr / max(len(target.points), 1)
     if n_corr < cfg.min_correspondences or fitness < cfg.min_fitness:
         return None
-    info = REG.get_information_matrix_from_point_clouds(source, target, cfg.icp_distance, I)
     if not np.all(np.isfinite(info)) or np.linalg.matrix_rank(info) < 6:
         return None
-    return Constraint(source_id, target_id, I, np.asarray(info), fitness, float(overlap.inlier_rmse))
+    return Constraint(source_id, target_id, np.eye(4), info, fitness, float('nan'))
 
 
 def register(source: Surface | o3d.geometry.PointCloud, target: Surface | o3d.geometry.PointCloud,

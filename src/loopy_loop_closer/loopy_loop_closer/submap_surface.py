@@ -12,9 +12,9 @@ from loopy_msgs_py.tsdf import TSDFVolume
 
 class SubmapSurface:
     def __init__(self, voxel_size: float = 5.0 / 512, truncation: float = 0.04, depth_max: float = 6.0):
-        # 3000 blocks up front: a submap's frames touch about 850 of them, but the grid's first growth from
-        # 1000 cost 0.7 s per submap (a rehash on the second frame), 3000 cost 0.1 s once
-        self.volume = TSDFVolume(voxel_size, truncation, depth_max, block_count=3000)
+        # 12,000 blocks of 8^3 voxels up front: a submap's frames touch about 3,500 of them, and growing the
+        # grid from a small start cost 0.7 s per submap (a rehash on the second frame)
+        self.volume = TSDFVolume(voxel_size, truncation, depth_max, block_count=12000)
 
     @property
     def frames(self) -> int:
