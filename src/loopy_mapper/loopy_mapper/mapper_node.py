@@ -161,7 +161,7 @@ class MapperNode(Node):
 
     def run(self, spin_once) -> None:
         while True:
-            spin_once(0.02)
+            spin_once(0.1)                  # returns when a callback (a frame, a pose, a correction) has run
             if self.finalizing is not None:     # the worker holds the session; frames wait
                 time.sleep(0.05)
                 continue

@@ -401,7 +401,9 @@ class TrackerNode(Node):
     def run(self, spin_once) -> None:
         waited_since = self._odom_waited = None
         while True:
-            spin_once(0.005 if self.queue else 0.05)
+            # a frame that can be tracked goes at once; otherwise wait for a callback (a frame, a model): spin_once
+            # returns as soon as one has run, and polling every 5 ms cost 14 % of a core while waiting
+            spin_once(0.0 if self.queue and waited_since is None and self._odom_waited is None else 0.05)
             if not self.queue:
                 continue
             if not self.lockstep:         # live: take in what arrived meanwhile, so the newest frame is tracked

@@ -150,7 +150,7 @@ class BagPlayer(Node):
         deadline = time.monotonic() + self.ack_timeout
         checked = time.monotonic()
         while stamp not in self.acked and time.monotonic() < deadline:
-            spin_once(0.01)
+            spin_once(0.1)                  # returns when the ack's callback has run
             if time.monotonic() - checked < 0.5:
                 continue
             checked = time.monotonic()
