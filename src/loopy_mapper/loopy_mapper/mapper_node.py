@@ -160,8 +160,10 @@ class MapperNode(Node):
             self.get_logger().info(f'loop-closure corrections applied to {len(full)} submaps; map republished')
 
     def run(self, spin_once) -> None:
+        ready = []
         while True:
-            spin_once(0.1)                  # returns when a callback (a frame, a pose, a correction) has run
+            # a frame ready to map goes at once; otherwise wait: spin_once returns when a callback has run
+            spin_once(0.0 if ready else 0.1)
             if self.finalizing is not None:     # the worker holds the session; frames wait
                 time.sleep(0.05)
                 continue

@@ -21,8 +21,8 @@ BLOCK_RESOLUTION = 8     # voxels per block edge
 
 class TSDFVolume:
     """Blocks of 8^3 voxels, not Open3D's usual 16^3: integration visits every voxel of each block the truncation
-    band touches, and 8 cm blocks hold less free space around a 4 cm band (a submap of the bundled bag at 5/512 m:
-    18 against 32 ms per frame and 137 against 207 ms per mesh, 1.2 % fewer vertices on the block borders)."""
+    band touches, and 8 cm blocks hold less free space around a 4 cm band (the loop closer's submaps of the bundled
+    bag at 5/512 m: 40 % less time per frame and 35 % less per surface, docs/deviations.md 41)."""
 
     def __init__(self, voxel_size: float, truncation: float, depth_max: float = 6.0, block_count: int = 1000):
         self.voxel_size, self.truncation, self.depth_max = voxel_size, truncation, depth_max
