@@ -291,6 +291,12 @@ class MapperNode(Node):
             self.finalizing = None
         if self.pending_corrections is not None:
             self._apply_corrections()
+        for stamp in sorted(set(self.images) & set(self.poses)):   # sent before the stop (or drained by it):
+            try:                                                     # mapped as the main loop would have
+                self._process(stamp)
+            except Exception as exc:     # what is mapped already must still be saved
+                self.get_logger().error(f'frame {stamp} not mapped on the way out: {type(exc).__name__}: {exc}')
+                break
         s = self.session
         self.get_logger().info(f'{s.frames} frames received, {s.mapped} mapped, {len(s.submaps.submaps)} submaps, '
                                f'{len(self.images)} frames without a pose, {self.input.rejected} rejected')
