@@ -123,11 +123,11 @@ def identity_constraint(source: o3d.geometry.PointCloud, target: o3d.geometry.Po
     if len(source.points) < cfg.min_correspondences or len(target.points) < cfg.min_correspondences:
         return None
     info = np.asarray(REG.get_information_matrix_from_point_clouds(source, target, cfg.icp_distance, np.eye(4)))
+    if not np.all(np.isfinite(info)):
+        return None
     n_corr = int(round(info[5, 5]))             # each correspondence adds 1 to every translation diagonal entry
     fitness = n_corr / max(len(target.points), 1)
-    if n_corr < cfg.min_correspondences or fitness < cfg.min_fitness:
-        return None
-    if not np.all(np.isfinite(info)) or np.linalg.matrix_rank(info) < 6:
+    if n_corr < cfg.min_correspondences or fitness < cfg.min_fitness or np.linalg.matrix_rank(info) < 6:
         return None
     return Constraint(source_id, target_id, np.eye(4), info, fitness, float('nan'))
 

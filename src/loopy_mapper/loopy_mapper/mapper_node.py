@@ -169,9 +169,13 @@ class MapperNode(Node):
                 continue
             if self.pending_corrections is not None:
                 self._apply_corrections()
-            ready = sorted(set(self.images) & set(self.poses))
+            ready = self._ready()
             if ready:
                 self._process(ready[0])
+
+    def _ready(self) -> list[int]:
+        """Stamps of the frames held with both their images and their pose, oldest first."""
+        return sorted(set(self.images) & set(self.poses))
 
     def _process(self, stamp: int) -> None:
         rgb, depth, intr = self.images.pop(stamp)
@@ -291,8 +295,8 @@ class MapperNode(Node):
             self.finalizing = None
         if self.pending_corrections is not None:
             self._apply_corrections()
-        for stamp in sorted(set(self.images) & set(self.poses)):   # sent before the stop (or drained by it):
-            try:                                                     # mapped as the main loop would have
+        for stamp in self._ready():     # sent before the stop (or drained by it): mapped as the main loop would
+            try:
                 self._process(stamp)
             except Exception as exc:     # what is mapped already must still be saved
                 self.get_logger().error(f'frame {stamp} not mapped on the way out: {type(exc).__name__}: {exc}')
