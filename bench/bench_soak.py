@@ -7,7 +7,8 @@ stamps running on, as compressed images (loopy-generate renders about a frame a 
 3,000), replays it live (loopy-slam run --rate R --no-finalize), samples VmRSS of each node every few seconds
 from /proc, and writes OUT/rss.csv and OUT/rss.png. Prints, per node, RSS after the first lap and at the end and its growth after the first lap in
 MB per 1,000 frames of the bag, the map's own size at the end, and whether every frame is accounted for
-(tracked, superseded by a newer one in live mode, or rejected).
+(tracked, superseded by a newer one in live mode, rejected, lost by tracking, never received by the tracker, or
+received without a depth image to pair with).
 """
 from __future__ import annotations
 
@@ -94,16 +95,17 @@ def main() -> None:
         w.writerow(['t_s', 'bag_frame', *NODES])
         w.writerows(rows)
     lap_t = a.loop_frames / fps / a.rate
-    print(f"frames in {m['frames_in']}, tracked {m['frames_tracked']}, superseded {m.get('frames_superseded')}, "
-          f"rejected {m.get('frames_rejected', 0)}, unaccounted "
-          f"{m['frames_in'] - m['frames_tracked'] - m.get('frames_superseded', 0) - m.get('frames_rejected', 0)}")
+    counted = ('frames_tracked', 'frames_superseded', 'frames_rejected', 'frames_lost', 'frames_not_received',
+               'frames_unpaired')
+    print(f"frames in {m['frames_in']}, " + ', '.join(f"{k[7:].replace('_', ' ')} {m.get(k, 0)}" for k in counted) +
+          f", unaccounted {m['frames_in'] - sum(m.get(k, 0) for k in counted)}")
     for i, n in enumerate(NODES):
         series = [(r[0], r[1], r[2 + i]) for r in rows if r[2 + i] is not None]
         after = [s for s in series if s[0] >= lap_t]
         if len(after) < 2:
             print(f'{n}: too few samples after the first lap')
             continue
-        (t1, f1, m1), (t2, f2, m2) = after[0], after[-1]
+        (_, f1, m1), (_, f2, m2) = after[0], after[-1]
         print(f'{n}: {m1:.0f} MB after the first lap, {m2:.0f} MB at the end, '
               f'{(m2 - m1) / max(f2 - f1, 1) * 1000:+.1f} MB per 1,000 frames after it; peak '
               f'{max(s[2] for s in series):.0f} MB')

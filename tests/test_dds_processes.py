@@ -296,3 +296,56 @@ def test_recorder_skips_a_type_it_cannot_import_and_records_the_rest(tmp_path, r
     assert bag_topics(tmp_path / 'rec.mcap')['/test/text'][1] == 5, log
     assert '/test/blob' not in bag_topics(tmp_path / 'rec.mcap')
     assert log.count('/test/blob: type loopy_probe_msgs/msg/Blob') == 1, log
+
+
+def test_a_busy_live_input_counts_the_frames_it_never_received(ros_env, monkeypatch):
+    """A node busy while the camera sends: the best-effort queue (5 deep) keeps the newest frames and the rest
+    never reach it. RGBDInput counts them from the writer's sequence numbers, so that every frame sent is
+    delivered, never received, or received unpaired (the soak lost 2,237 of 3,000 frames without a count)."""
+    for k in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE', 'ROS_DOMAIN_ID', 'ROS_LOG_DIR',
+              'RMW_IMPLEMENTATION', 'ROS_AUTOMATIC_DISCOVERY_RANGE'):
+        monkeypatch.setenv(k, ros_env[k])
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import CameraInfo, Image
+    from loopy_msgs_py.bags.bag_io import frame_messages
+    from loopy_msgs_py.conversions.pose import ns_to_stamp
+    from loopy_msgs_py.camera_model import Intrinsics
+    from loopy_msgs_py.rgbd_input import RGBDInput
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(ros_env['ROS_DOMAIN_ID']))
+    try:
+        node = rclpy.create_node('busy_input', context=ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        got = []
+        inp = RGBDInput(node, lambda stamp, rgb, depth, intr: got.append(stamp))
+        pubs = [node.create_publisher(t, name, topics.sensor_qos(50))
+                for t, name in zip((Image, Image, CameraInfo), topics.camera_topics())]
+        intr = Intrinsics(32, 24, 40.0, 40.0, 15.5, 11.5)
+        rgb, depth = np.full((24, 32, 3), 90, np.uint8), np.full((24, 32), 1.5, np.float32)
+
+        def send(k):
+            for pub, m in zip(pubs, frame_messages(rgb, depth, intr, ns_to_stamp(10**18 + k * 33_333_333))):
+                pub.publish(m)
+
+        def spin_until_idle():
+            end = time.monotonic() + 2.0
+            while time.monotonic() < end:
+                ex.spin_once(timeout_sec=0.05)
+
+        deadline = time.monotonic() + 10
+        while len(got) < 1 and time.monotonic() < deadline:       # discovery, then one frame through
+            send(0)
+            spin_until_idle()
+        assert got, 'no frame reached the input'
+        sent_after = 30
+        first = len(got) + inp.not_received + inp.unpaired
+        for k in range(1, sent_after + 1):                           # the node is busy: nothing is taken
+            send(k)
+        spin_until_idle()
+        accounted = len(got) + inp.not_received + inp.unpaired - first
+        assert inp.not_received > 0, (len(got), inp.not_received, inp.unpaired)
+        assert accounted == sent_after, (len(got), inp.not_received, inp.unpaired)
+    finally:
+        rclpy.shutdown(context=ctx)

@@ -55,6 +55,20 @@ def test_approximate_picks_closest_and_consumes_older():
     assert out == [('c', 'a', 'b')]
     assert [t for t, _ in sync._queues[1]] == [1_200_000_000]  # older and matched ones consumed
     assert sync._queues[0] == [] and sync._queues[2] == []
+    assert sync.unmatched == [0, 1, 0]                         # a_old went without being emitted
+
+
+def test_approximate_counts_what_it_drops_per_input():
+    """A live input accounts for every colour frame: those the queue bound evicts and those a later match
+    consumes unpaired are counted, an emitted one is not."""
+    out = []
+    sync = ApproximateTimeSynchronizer(2, 3, 0.01, lambda a, b: out.append(a.tag))
+    for t in range(1, 7):                                      # six colour frames, no depth yet
+        sync.add(0, msg(t * 100_000_000, f'c{t}'))
+    assert sync.unmatched == [3, 0]                            # c1 to c3 evicted by the bound of 3
+    sync.add(1, msg(500_000_000))                              # pairs c5; c4 is older and consumed unpaired
+    assert out == ['c5'] and sync.unmatched == [4, 0]
+    assert len(out) + sum(sync.unmatched) + len(sync._queues[0]) == 6
 
 
 def test_bad_arguments():

@@ -6,7 +6,11 @@ one valid pixel. Each reason is logged in full the first time, then summarised a
 (a fault often repeats on every frame). Frames that arrive before any camera_info are held (up to ``hold``)
 and delivered once it comes, so nothing is lost to a late camera_info. The first camera_info is kept: a later
 one that differs is logged once and ignored (a calibration does not change mid-stream; restart the node for a
-new one). ``image_transport`` 'compressed' subscribes to image_transport's
+new one). Colour frames that never reach the node (a best-effort queue overwritten while the node was busy,
+or lost on the network) are counted from the gaps in their writer's publication sequence numbers
+(``not_received``), and colour frames that arrive but never pair with a depth image are counted too
+(``unpaired``), so that every frame the camera sent is accounted for. ``image_transport`` 'compressed'
+subscribes to image_transport's
 ``<color_topic>/compressed`` and ``<depth_topic>/compressedDepth`` instead of the raw topics. Frames are
 delivered undistorted (``undistortion.py``) when camera_info carries distortion.
 """
@@ -62,7 +66,9 @@ class RGBDInput:
         self.undistort = Undistortion()
         self._reported: set = set()      # (topic, fault) already logged once
         self.sync = ApproximateTimeSynchronizer(2, 10, slop, self._on_pair)
-        node.create_subscription(msg_type, color, lambda m: self.sync.add(0, m), qos)
+        self.not_received = 0
+        self._color_sequence: int | None = None
+        node.create_subscription(msg_type, color, self._on_color, qos)
         node.create_subscription(msg_type, depth, lambda m: self.sync.add(1, m), qos)
         node.create_subscription(CameraInfo, info, self._on_info, qos)
         self.topics = (color, depth, info)
@@ -71,6 +77,21 @@ class RGBDInput:
         """After a graph reset: frames may start over in time (a bag replayed again), held ones are dropped."""
         self.last_stamp = -1
         self.held.clear()
+
+    @property
+    def unpaired(self) -> int:
+        return self.sync.unmatched[0]
+
+    def _on_color(self, msg, info: dict) -> None:
+        """A gap in the writer's sequence numbers is frames this node never took. Counting starts at the first
+        frame taken (frames sent before the node was there are not its loss); a number that goes back is a new
+        writer (a restarted driver or player), so counting starts over."""
+        seq = info.get('publication_sequence_number')
+        if seq is not None:
+            if self._color_sequence is not None and seq > self._color_sequence:
+                self.not_received += seq - self._color_sequence - 1
+            self._color_sequence = seq
+        self.sync.add(0, msg)
 
     @property
     def rejected(self) -> int:

@@ -49,7 +49,8 @@ class ApproximateTimeSynchronizer:
 
     Like message_filters' Python policy: when a message arrives, it is paired with the closest-stamped
     message of every other queue; if all lie within ``slop`` of it, the tuple is emitted and those messages
-    and everything older are removed. Queues keep at most ``queue_size`` messages each.
+    and everything older are removed. Queues keep at most ``queue_size`` messages each; ``unmatched[i]``
+    counts the messages of input i removed without being emitted (so a live input can account for them).
     """
 
     def __init__(self, n_inputs: int, queue_size: int, slop: float, callback: Callable[..., None],
@@ -59,6 +60,7 @@ class ApproximateTimeSynchronizer:
         self.n, self.queue_size, self.callback, self.stamp_of = n_inputs, queue_size, callback, stamp_of
         self.slop_ns = int(round(slop * 1e9))
         self._queues: list[list[tuple[int, Any]]] = [[] for _ in range(n_inputs)]
+        self.unmatched = [0] * n_inputs
 
     def add(self, index: int, msg: Any) -> None:
         stamp = self.stamp_of(msg)
@@ -67,6 +69,7 @@ class ApproximateTimeSynchronizer:
         q.sort(key=lambda sm: sm[0])
         if len(q) > self.queue_size:
             del q[0]
+            self.unmatched[index] += 1
         picks: list[tuple[int, Any] | None] = []
         for j, other in enumerate(self._queues):
             if j == index:
@@ -79,7 +82,8 @@ class ApproximateTimeSynchronizer:
         stamps = [p[0] for p in picks]
         if max(stamps) - min(stamps) > self.slop_ns:
             return
-        for j, (s, _) in enumerate(picks):
+        for j, (s, pick) in enumerate(picks):
+            self.unmatched[j] += sum(sm[0] <= s and sm[1] is not pick for sm in self._queues[j])
             self._queues[j] = [sm for sm in self._queues[j] if sm[0] > s]
         self.callback(*(p[1] for p in picks))
 

@@ -135,9 +135,10 @@ def run_offline(source: str, out: Path, preset: str = 'cpu', device: str = 'cpu'
             shutil.copyfile(out / 'mapper' / name, out / name)
     n = len(tracker.frames) + tracker.frames_lost
     wall = time.monotonic() - t0
-    # frames come from the bag itself, in order: none is superseded or rejected as a live input's may be
+    # frames come from the bag itself, in order: none is superseded, rejected or unreceived as a live input's may be
     metrics = {'frames_in': n, 'frames_tracked': len(tracker.frames), 'frames_dropped': 0, 'frames_superseded': 0,
-               'frames_rejected': 0, 'frames_rejected_by_reason': {}, 'wall_s': round(wall, 3),
+               'frames_rejected': 0, 'frames_rejected_by_reason': {}, 'frames_not_received': 0, 'frames_unpaired': 0,
+               'wall_s': round(wall, 3),
                'fps': round(n / wall, 3), 'capture_s': round(capture_s, 3), 'capture_fps': round(n / capture_s, 3),
                'submaps': len(mapper.submaps.submaps), **tracker.stats(),
                **({k: closer.status()[k] for k in ('loops_detected', 'loops_accepted', 'pgo_runs')} if closer else

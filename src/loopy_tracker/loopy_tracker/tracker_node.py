@@ -304,6 +304,7 @@ class TrackerNode(Node):
         """/diagnostics: WARN while the newest pose is not the solver's (no model yet, a failed solve)."""
         frames = self.session.frames
         values = {'frames_tracked': len(frames), 'frames_dropped': self.dropped, 'frames_rejected': self.input.rejected,
+                  'frames_not_received': self.input.not_received, 'frames_unpaired': self.input.unpaired,
                   **{f'frames_rejected_{k}': n for k, n in self.input.rejected_by.items()},
                   'frames_queued': len(self.queue), **self.session.stats()}
         if not frames:
@@ -529,7 +530,8 @@ class TrackerNode(Node):
         frames = self.session.frames
         write_tum_trajectory(out / 'trajectory.txt', [x.stamp_ns * 1e-9 for x in frames], self.session.map_poses())
         stats = {**self.session.stats(), 'frames_superseded': self.dropped, 'frames_rejected': self.input.rejected,
-                 'frames_rejected_by_reason': dict(self.input.rejected_by)}
+                 'frames_rejected_by_reason': dict(self.input.rejected_by),
+                 'frames_not_received': self.input.not_received, 'frames_unpaired': self.input.unpaired}
         write_text(out / 'tracking_stats.json', json.dumps(stats, indent=2) + '\n')
         write_text(out / 'posed_at.json', json.dumps(self.posed_at) + '\n')
 
