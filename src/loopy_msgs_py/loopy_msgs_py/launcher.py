@@ -99,6 +99,7 @@ class ProcessGroup:
 
     def stop(self, child: Child, timeout: float) -> int:
         if child.proc.poll() is None:
+            self.sample_memory()       # the high-water mark so far, the end of capture's (finalize) included
             child.proc.send_signal(signal.SIGINT)
             try:
                 child.proc.wait(timeout)
