@@ -4,7 +4,8 @@ Run: .venv/bin/python bench/bench_finalize.py [--bag bags/synthetic_room_loop] [
      [--set key=value ...]
 Maps the first frames of the bag with their ground-truth poses (timing only: the SLAM never does this),
 starting a submap whenever the camera moved 0.3 m or 20 deg, then runs MappingSession.finalize and prints
-its figures (points before / after fusion, PSNR before / after refinement, seconds per stage).
+its figures (points before / after fusion, PSNR before / after refinement, seconds per stage), and the
+process's resident memory (now and its peak) after each stage.
 """
 from __future__ import annotations
 
@@ -19,6 +20,11 @@ from loopy_mapper.submap import needs_new_submap
 from loopy_msgs_py.bags.bag_io import read_bag_frames, read_ground_truth
 from loopy_msgs_py.mapping_schedule import MappingSchedule
 from loopy_msgs_py.slam_config import load_preset
+
+
+def memory() -> str:
+    status = dict(line.split(':', 1) for line in open('/proc/self/status').read().splitlines() if ':' in line)
+    return f'RSS {int(status["VmRSS"].split()[0]) / 1024:.0f} MB, peak {int(status["VmHWM"].split()[0]) / 1024:.0f} MB'
 
 
 def main() -> None:
@@ -42,7 +48,8 @@ def main() -> None:
         session.add_frame(int(f.stamp * 1e9), f.rgb, f.depth, f.intrinsics, gt[k], schedule.step(k, new))
     mapping_s = time.monotonic() - t0
     t0 = time.monotonic()
-    mesh, stats, _, _ = session.finalize()
+    print(f'mapped: {memory()}')
+    mesh, stats, _, _ = session.finalize(lambda text: print(f'{text}: {memory()}', flush=True))
     stats['finalize_s'] = time.monotonic() - t0
     print(f'{a.frames} frames mapped in {mapping_s:.0f} s into {len(session.submaps.submaps)} submaps')
     print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in stats.items()}, indent=2))
