@@ -33,9 +33,7 @@ from loopy_msgs_py import topics
 role, qos, size, count, hz = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5])
 rclpy.init()
 node = rclpy.create_node('transport_' + role)
-profile = topics.qos_by_name(qos)
-if qos == 'sensor':
-    profile.depth = 10
+profile = topics.sensor_qos(10) if qos == 'sensor' else topics.qos_by_name(qos)
 if role == 'sub':
     lat = []
     node.create_subscription(Image, '/transport_probe',
@@ -45,8 +43,6 @@ if role == 'sub':
     end = time.monotonic() + 60
     while time.monotonic() < end and len(lat) < count:
         rclpy.spin_once(node, timeout_sec=0.1)
-        if sys.stdin.closed:
-            break
     t_quiet = time.monotonic() + 2.0
     while time.monotonic() < t_quiet and len(lat) < count:
         rclpy.spin_once(node, timeout_sec=0.1)

@@ -29,7 +29,6 @@ import numpy as np  # noqa: E402
 from loopy_msgs_py.bags.bag_io import read_ground_truth  # noqa: E402
 from loopy_msgs_py.bags.faults import write_fault_bags  # noqa: E402
 from loopy_msgs_py.evaluation.trajectory_metrics import evaluate_trajectory, read_tum_trajectory  # noqa: E402
-from loopy_msgs_py.time_sync import match_sorted  # noqa: E402
 from loopy_tracker.offline import run_offline  # noqa: E402
 
 
@@ -38,9 +37,8 @@ def ate_after(run: Path, gt, after_s: float) -> tuple[float, float, float]:
     position relative to the first frame against the truth's)."""
     stamps, poses = read_tum_trajectory(run / 'trajectory.txt')
     rep = evaluate_trajectory(stamps, poses, *gt)
-    pairs = np.array(match_sorted(stamps, gt[0], 0.02))
-    E, G = np.asarray(poses)[pairs[:, 0]], np.asarray(gt[1])[pairs[:, 1]]
-    late = np.asarray(stamps)[pairs[:, 0]] > after_s
+    E, G = np.asarray(poses)[rep.pairs[:, 0]], np.asarray(gt[1])[rep.pairs[:, 1]]
+    late = rep.est_stamps > after_s
     rel_e = (np.linalg.inv(E[0]) @ E[late])[:, :3, 3]
     rel_g = (np.linalg.inv(G[0]) @ G[late])[:, :3, 3]
     return rep.ate_rmse_m, rep.rmse_after(after_s), float(np.sqrt(np.mean(np.sum((rel_e - rel_g) ** 2, 1))))

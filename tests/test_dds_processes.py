@@ -33,12 +33,17 @@ def stop(proc, timeout=30):
     return Path(proc.log_path).read_text() if proc.log_path else out
 
 
-@pytest.fixture
-def rclpy_node(ros_env, monkeypatch):
-    """A node in the test process itself (a separate process from the nodes under test)."""
+def use_ros_env(ros_env, monkeypatch):
+    """This test process joins the test's DDS set-up (domain, profile, logs) for a node of its own."""
     for k in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE', 'ROS_DOMAIN_ID', 'ROS_LOG_DIR',
               'RMW_IMPLEMENTATION', 'ROS_AUTOMATIC_DISCOVERY_RANGE'):
         monkeypatch.setenv(k, ros_env[k])
+
+
+@pytest.fixture
+def rclpy_node(ros_env, monkeypatch):
+    """A node in the test process itself (a separate process from the nodes under test)."""
+    use_ros_env(ros_env, monkeypatch)
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     ctx = rclpy.Context()
@@ -302,9 +307,7 @@ def test_a_busy_live_input_counts_the_frames_it_never_received(ros_env, monkeypa
     """A node busy while the camera sends: the best-effort queue (5 deep) keeps the newest frames and the rest
     never reach it. RGBDInput counts them from the writer's sequence numbers, so that every frame sent is
     delivered, never received, or received unpaired (the soak lost 2,237 of 3,000 frames without a count)."""
-    for k in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE', 'ROS_DOMAIN_ID', 'ROS_LOG_DIR',
-              'RMW_IMPLEMENTATION', 'ROS_AUTOMATIC_DISCOVERY_RANGE'):
-        monkeypatch.setenv(k, ros_env[k])
+    use_ros_env(ros_env, monkeypatch)
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import CameraInfo, Image

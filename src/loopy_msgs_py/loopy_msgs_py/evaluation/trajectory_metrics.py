@@ -71,6 +71,7 @@ class TrajectoryReport:
     sim3_scale: float = 1.0       # the scale a similarity alignment needs (1 = no scale bias)
     ate_rmse_sim3_m: float = float('nan')
     est_stamps: np.ndarray | None = None  # (M,) the stamps of the matched estimated poses, as ``errors``
+    pairs: np.ndarray | None = None       # (M, 2) indices of each matched (estimated, ground-truth) pose
 
     def rmse_after(self, t_s: float) -> float:
         """RMSE of the errors (the whole trajectory aligned) of the poses stamped after ``t_s`` (NaN if none)."""
@@ -108,4 +109,4 @@ def evaluate_trajectory(est_stamps, est_poses, gt_stamps, gt_poses, max_dt: floa
     rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if len(v) else float('nan')  # noqa: E731
     return TrajectoryReport(rms(err), float(err.mean()), float(err.max()), rms(rel_t), rms(rel_r),
                             len(pairs), T, err, aligned, G[:, :3, 3], scale, rms(err_s),
-                            np.asarray(est_stamps, float)[ie])
+                            np.asarray(est_stamps, float)[ie], np.stack([ie, ig], 1))
