@@ -41,6 +41,7 @@ class BagPlayer(Node):
         self.declare_parameter('ack_timeout', 120.0)   # seconds before a missing ack is logged and skipped
         self.declare_parameter('decompress', True)
         self.declare_parameter('wait_for', [''])          # 'topic=N': start once topic has N readers
+        self.declare_parameter('settle', 1.0)              # seconds after wait_for before the first frame
         self.declare_parameter('progress_every', 0)        # log progress every N frames (0: never)
         self.declare_parameter('summary_path', '')         # JSON summary written at the end
         self.declare_parameter('topics', [''])
@@ -72,6 +73,7 @@ class BagPlayer(Node):
         if self.lockstep:
             self.ack_sub = self.create_subscription(Header, p('ack_topic'), self._on_ack, topics.stream_qos())
         self.wait_for = [(t.rsplit('=', 1)[0], int(t.rsplit('=', 1)[1])) for t in p('wait_for') if t]
+        self.settle = float(p('settle'))
         self.progress_every, self.summary_path = int(p('progress_every')), p('summary_path')
         self.wall_start = None
         self.published_frames = 0
@@ -174,6 +176,11 @@ class BagPlayer(Node):
         """Publish every frame; ``spin_once`` services callbacks (acks) while waiting."""
         while self.wait_for and not self._subscribers_ready():
             spin_once(0.1)
+        # a writer's match is one side of it: the reader matches the writer on its own announcement, and a frame
+        # that reaches it before then is dropped (Fast DDS #2641; CI lost a namespaced tracker's frame 0)
+        until = time.monotonic() + (self.settle if self.wait_for else 0.0)
+        while time.monotonic() < until:
+            spin_once(0.05)
         self.get_logger().info('readers ready: publishing')
         self.wall_start = time.monotonic()
         wall0, bag0 = None, None           # the replay clock starts at the first frame read
