@@ -4,9 +4,12 @@ reaches it."""
 import json
 import time
 
+import numpy as np
+
 from loopy_msgs_py import topics
 from loopy_msgs_py.bags.bag_io import iter_bag
 from loopy_msgs_py.conversions.pose import stamp_to_ns
+from loopy_msgs_py.evaluation.trajectory_metrics import read_tum_trajectory
 from loopy_msgs_py.presets import preset_file
 from test_dds_processes import rclpy_node, start, stop  # noqa: F401  (rclpy_node is a fixture)
 
@@ -63,6 +66,9 @@ def test_two_namespaced_graphs_run_side_by_side(tmp_path, ros_env, small_bag, rc
         t0 = images[0][0] + int(offset * 1e9)            # the player's span: [t0, t0 + duration]
         want = [stamp for log, stamp in images if t0 <= log <= t0 + int(duration * 1e9)]
         assert len(want) >= 4
+        tracked = read_tum_trajectory(tmp_path / ns.strip('/') / 'tracker' / 'trajectory.txt')[0]
+        # the tracker's own record first (it heard its camera's every frame and no other), then the probe's
+        assert len(tracked) == len(want) and np.allclose(tracked, np.array(want) * 1e-9, atol=2e-6), (ns, tracked)
         assert poses[ns] == want, ns              # every frame of its own replay, in order, and no other
         assert models[ns] >= 1, ns                # its own mapper answered under the namespace
     assert not set(poses['/robot_a']) & set(poses['/robot_b'])
