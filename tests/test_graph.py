@@ -6,7 +6,7 @@ import re
 import numpy as np
 import open3d as o3d
 
-from conftest import BUNDLED_BAG, recorded_submap_ids, run_exe
+from conftest import BUNDLED_BAG, VENV_BIN, recorded_submap_ids, run_exe
 from loopy_msgs_py import topics
 from loopy_msgs_py.bags.bag_io import bag_topics, iter_bag
 from loopy_msgs_py.conversions.model import msg_to_cloud_state, multiarray_to_tensors
@@ -16,19 +16,31 @@ from loopy_msgs_py.evaluation.trajectory_metrics import read_tum_trajectory
 
 
 def test_graph_on_the_first_second_of_the_bundled_bag(tmp_path, ros_env):
+    """README command (1) on the bundled bag's first second, with the Foxglove bridge: every node, the outputs
+    a user takes home, and the launcher's own report (one graph run serves all of it)."""
+    from test_foxglove_bridge import free_port
     out = tmp_path / 'out'
-    run_exe('loopy-slam', 'run', '--bag', str(BUNDLED_BAG), '--preset', 'cpu', '--out', str(out),
-            '--duration', '1.0', '--domain-id', ros_env['ROS_DOMAIN_ID'], env=ros_env, timeout=900)
+    r = run_exe('loopy-slam', 'run', '--bag', str(BUNDLED_BAG), '--preset', 'cpu', '--out', str(out),
+                '--duration', '1.0', '--domain-id', ros_env['ROS_DOMAIN_ID'], '--foxglove', str(free_port()),
+                env=ros_env, timeout=900)
     m = json.loads((out / 'metrics.json').read_text())
     n = 31                                                     # frames in the first second (30 fps)
     assert m['frames_in'] == n and m['frames_tracked'] == n
     procs = m['processes']
     assert {'tracker_node', 'mapper_node', 'player', 'recorder'} <= set(procs)
     assert len(set(procs.values())) == len(procs) and os.getpid() not in procs.values()
+    installed = {p.name for p in VENV_BIN.iterdir()}
+    expected_missing = [x for x in ('tracker_node', 'mapper_node', 'loop_closer_node') if x not in installed]
+    assert m['nodes_missing'] == expected_missing and ('NOT INSTALLED YET' in r.stdout) == bool(expected_missing)
+    assert {'frames_tracked', 'frames_dropped', 'wall_s', 'fps', 'submaps'} <= set(m)
+    assert (out / 'logs' / 'player.log').exists() and (out / 'logs' / 'recorder.log').exists()
+    assert 'foxglove_bridge' in procs and 'Foxglove WebSocket on ws://' in \
+        (out / 'logs' / 'foxglove_bridge.log').read_text()
     assert all(m['peak_rss_mb'][name] > 50 for name in ('tracker_node', 'mapper_node'))
     rec = bag_topics(out / 'output.mcap')
-    for topic in (topics.POSE, topics.ODOMETRY, topics.PLAYER_ACK):
+    for topic in (topics.POSE, topics.ODOMETRY, topics.PLAYER_ACK, topics.GROUND_TRUTH_POSE):
         assert rec[topic][1] == n, topic
+    assert topics.COLOR_IMAGE not in rec                        # camera streams are not re-recorded
     mapped = rec[topics.ACTIVE_SUBMAP_MODEL][1]
     assert mapped >= n // 5 and rec[topics.ACTIVE_SUBMAP_DECODERS][1] == mapped
     # one map cloud per mapped frame, and one more per loop-closure correction that moved the map

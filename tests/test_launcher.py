@@ -1,4 +1,5 @@
-"""README command (1) end to end: loopy-slam run starts what exists and writes its outputs."""
+"""loopy-slam run: bad arguments, Ctrl-C and SIGTERM, its process group and its latency report (the run that
+writes every output is tests/test_graph.py's first second)."""
 import json
 import signal
 import subprocess
@@ -7,29 +8,6 @@ import time
 import pytest
 
 from conftest import VENV_BIN, run_exe
-from loopy_msgs_py import topics
-from loopy_msgs_py.bags.bag_io import bag_topics
-
-
-def test_run_writes_outputs_and_names_missing_nodes(tmp_path, ros_env, small_bag):
-    out = tmp_path / 'out'
-    from test_foxglove_bridge import free_port
-    r = run_exe('loopy-slam', 'run', '--bag', str(small_bag), '--preset', 'cpu', '--out', str(out), '--no-finalize',
-                '--domain-id', ros_env['ROS_DOMAIN_ID'], '--foxglove', str(free_port()), env=ros_env, timeout=900)
-    metrics = json.loads((out / 'metrics.json').read_text())
-    assert metrics['frames_in'] == 24
-    installed = {p.name for p in VENV_BIN.iterdir()}
-    expected_missing = [n for n in ('tracker_node', 'mapper_node', 'loop_closer_node') if n not in installed]
-    assert metrics['nodes_missing'] == expected_missing
-    if expected_missing:
-        assert 'NOT INSTALLED YET' in r.stdout
-    assert {'frames_tracked', 'frames_dropped', 'wall_s', 'fps', 'submaps'} <= set(metrics)
-    rec = bag_topics(out / 'output.mcap')
-    assert rec[topics.GROUND_TRUTH_POSE][1] == 24
-    assert topics.COLOR_IMAGE not in rec                        # camera streams are not re-recorded
-    assert (out / 'logs' / 'player.log').exists() and (out / 'logs' / 'recorder.log').exists()
-    assert 'foxglove_bridge' in metrics['processes'] and 'Foxglove WebSocket on ws://' in \
-        (out / 'logs' / 'foxglove_bridge.log').read_text()
 
 
 def test_unknown_preset_and_missing_bag(tmp_path, small_bag):
