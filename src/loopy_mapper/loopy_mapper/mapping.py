@@ -87,6 +87,9 @@ def select_window(keyframes: list[Keyframe], current: Keyframe, window: int, rng
     return chosen + [keyframes[-1], current]
 
 
+POOL_CHUNK = 100_000    # samples per neighbour search while a ray pool is built
+
+
 class RayPool:
     """Rays of the window frames with fixed samples, neighbour weights and local feature indices."""
 
@@ -109,17 +112,25 @@ class RayPool:
         self.z = sample_depths(self.depth_obs * (1 + jitter), rc)
         self.x = o[:, None, :] + self.z[..., None] * d[:, None, :]
         r, s = self.z.shape
-        nb = cloud.neighbours(self.x.reshape(-1, 3).cpu().numpy(), np.repeat(np.concatenate(rq), s), pc.knn)
-        self.sample_valid = nb.valid(pc.min_neighbors).reshape(r, s).float()
-        idx = nb.index
+        # in chunks: the search's float64 tables and the weights' (Q, K, 3) temporaries for a whole pool were the
+        # mapper's peak memory (the end of capture's refinement pool: +0.8 GB on the bundled bag)
+        xs, radius = self.x.reshape(-1, 3).cpu(), np.repeat(np.concatenate(rq), s)
+        pos = torch.from_numpy(cloud.positions)
+        idx, weights, valid = [], [], []
+        for c in range(0, len(xs), POOL_CHUNK):
+            x = xs[c:c + POOL_CHUNK]
+            nb = cloud.neighbours(x.numpy(), radius[c:c + POOL_CHUNK], pc.knn)
+            valid.append(nb.valid(pc.min_neighbors))
+            idx.append(nb.index.clone())                          # not a view that keeps the K+1 table alive
+            weights.append(inverse_square_weights(pos[nb.index.clamp(min=0)], x, nb.index >= 0, nb.taper_sq(pos, x)))
+        idx = torch.cat(idx)
+        self.sample_valid = torch.cat(valid).reshape(r, s).float()
         used = torch.unique(idx[idx >= 0])
         self.global_index = used                                  # the points whose features matter
         lookup = torch.full((len(cloud),), -1, dtype=torch.long)
         lookup[used] = torch.arange(len(used))
-        self.local = torch.where(idx >= 0, lookup[idx.clamp(min=0)], torch.zeros_like(idx))
-        pos, x = torch.from_numpy(cloud.positions), self.x.reshape(-1, 3).cpu()
-        self.weights = inverse_square_weights(pos[idx.clamp(min=0)], x, idx >= 0, nb.taper_sq(pos, x)).to(self.x.device)
-        self.local = self.local.to(self.x.device)
+        self.local = torch.where(idx >= 0, lookup[idx.clamp(min=0)], 0).to(self.x.device)
+        self.weights = torch.cat(weights).to(self.x.device)
         self.ray_valid = self.sample_valid.sum(1) >= rc.min_valid_samples
 
     def __len__(self) -> int:
