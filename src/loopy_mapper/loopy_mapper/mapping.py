@@ -113,7 +113,8 @@ class RayPool:
         self.x = o[:, None, :] + self.z[..., None] * d[:, None, :]
         r, s = self.z.shape
         # in chunks: the search's float64 tables and the weights' (Q, K, 3) temporaries for a whole pool were the
-        # mapper's peak memory (the end of capture's refinement pool: +0.8 GB on the bundled bag)
+        # mapper's peak memory (the end of capture's refinement pool: 949 -> 1327 MB on 150 frames of the bundled
+        # bag; 1300 in chunks)
         xs, radius = self.x.reshape(-1, 3).cpu(), np.repeat(np.concatenate(rq), s)
         pos = torch.from_numpy(cloud.positions)
         idx, weights, valid = [], [], []
