@@ -161,9 +161,7 @@ class BagPlayer(Node):
             had = set(readers.values())
             if any(gid not in readers and node in ackers and (node, topic) in had
                    for gid, (node, topic) in now.items()):
-                until = time.monotonic() + 1.0       # its subscription is in the graph: let the writers match it
-                while time.monotonic() < until:
-                    spin_once(0.05)
+                spin_for(1.0, spin_once)             # its subscription is in the graph: let the writers match it
                 self.get_logger().warning(f'the acknowledging node restarted: frame {stamp} sent again')
                 for out_topic, data in msgs:
                     self.publishers_[out_topic].publish(data)
@@ -178,9 +176,8 @@ class BagPlayer(Node):
             spin_once(0.1)
         # a writer's match is one side of it: the reader matches the writer on its own announcement, and a frame
         # that reaches it before then is dropped (Fast DDS #2641; CI lost a namespaced tracker's frame 0)
-        until = time.monotonic() + (self.settle if self.wait_for else 0.0)
-        while time.monotonic() < until:
-            spin_once(0.05)
+        if self.wait_for:
+            spin_for(self.settle, spin_once)
         self.get_logger().info('readers ready: publishing')
         self.wall_start = time.monotonic()
         wall0, bag0 = None, None           # the replay clock starts at the first frame read
@@ -218,6 +215,13 @@ class BagPlayer(Node):
                        'wall_s': time.monotonic() - self.wall_start if self.wall_start else 0.0,
                        'published_at': self.published_at}
             Path(self.summary_path).write_text(json.dumps(summary, indent=2) + '\n')
+
+
+def spin_for(seconds: float, spin_once) -> None:
+    """Service callbacks for ``seconds`` (discovery finishing on the other side of a match)."""
+    until = time.monotonic() + seconds
+    while time.monotonic() < until:
+        spin_once(0.05)
 
 
 def main(args=None) -> int:
