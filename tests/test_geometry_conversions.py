@@ -194,3 +194,36 @@ def test_tracked_frame_record_carries_pose_submap_and_schedule():
     two = pc.structured_to_cloud(np.concatenate([pc.cloud_to_structured(tf.record_to_msg(rec))] * 2), 'submap_1')
     with pytest.raises(ConversionError, match='expected one record'):
         tf.msg_to_record(two)
+
+
+@pytest.mark.parametrize('with_colors', [True, False])
+def test_mesh_marker_bytes_are_what_rclpy_serializes(with_colors):
+    """The mesh Marker written from arrays deserializes to the same Marker as rclpy's serialization of it built
+    from Point / ColorRGBA objects (the slow way), with and without vertex colours; odd and even counts (the
+    bytes differ only in alignment padding, which rclpy leaves uninitialised)."""
+    from builtin_interfaces.msg import Time
+    from geometry_msgs.msg import Point
+    from rclpy.serialization import deserialize_message, serialize_message
+    from std_msgs.msg import ColorRGBA
+    from visualization_msgs.msg import Marker
+
+    from loopy_msgs_py.conversions.mesh import mesh_marker_cdr
+    rng = np.random.default_rng(3)
+    for n_tri in (1, 2, 7):
+        v = rng.normal(size=(9, 3))
+        f = rng.integers(0, 9, size=(n_tri, 3))
+        c = rng.uniform(size=(9, 3)) if with_colors else None
+        stamp = Time(sec=12, nanosec=345)
+        raw = mesh_marker_cdr(v, f, c, 'map_frame_x', stamp, ns='m')
+        ref = Marker()
+        ref.header.frame_id, ref.header.stamp, ref.ns = 'map_frame_x', stamp, 'm'
+        ref.type, ref.action, ref.pose.orientation.w = Marker.TRIANGLE_LIST, Marker.ADD, 1.0
+        ref.scale.x = ref.scale.y = ref.scale.z = 1.0
+        ref.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0)
+        ref.points = [Point(x=x, y=y, z=z) for x, y, z in v[f.reshape(-1)].tolist()]
+        rgb = c[f.reshape(-1)] if with_colors else np.full((3 * n_tri, 3), 0.7)
+        ref.colors = [ColorRGBA(r=r, g=g, b=b, a=1.0) for r, g, b in rgb.astype(np.float32).tolist()]
+        back = deserialize_message(raw, Marker)
+        assert back == deserialize_message(serialize_message(ref), Marker) and len(raw) == len(serialize_message(ref))
+        assert len(back.points) == len(back.colors) == 3 * n_tri and back.header.frame_id == 'map_frame_x'
+        np.testing.assert_array_equal([[p.x, p.y, p.z] for p in back.points], v[f.reshape(-1)])

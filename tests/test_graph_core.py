@@ -69,8 +69,10 @@ def test_new_submap_inherits_the_points_the_keyframe_sees_with_their_features():
     outside = np.array([[5.0, 0.0, 2.0]])                          # out of the image
     first.cloud.add(np.concatenate([on_wall, behind, outside]), np.full(4, 0.08))
     assert list(visible_points(first.cloud, frame, pose(), 0.05)) == [0, 1]
+    first.mapper.keyframes = ['kf0', 'kf5']
     second = subs.start(frame, pose(), 5, 0.5)
     assert second.id == 1 and subs.active is second
+    assert first.mapper.keyframes == [] and first.local_keyframe_count() == 2     # a completed submap frees them
     assert second.inherited.tolist() == [[0, 0], [1, 1]]
     assert torch.equal(second.cloud.f_geo, first.cloud.f_geo[:2])
     assert torch.equal(second.cloud.f_col, first.cloud.f_col[:2])

@@ -33,7 +33,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
 
 from loopy_msgs_py import topics
-from loopy_msgs_py.conversions.mesh import mesh_to_marker
+from loopy_msgs_py.conversions.mesh import mesh_marker_cdr
 from loopy_msgs_py.conversions.model import cloud_state_to_msg, tensors_to_multiarray
 from loopy_msgs_py.conversions.pointcloud import xyz_rgb_to_cloud
 from loopy_msgs_py.conversions.pose import ns_to_stamp, pose_array_to_corrections
@@ -231,9 +231,9 @@ class MapperNode(Node):
             return response
         mesh, stats, renders, views = done.result()
         self.mesh = mesh
-        self.mesh_pub.publish(mesh_to_marker(np.asarray(mesh.vertices), np.asarray(mesh.triangles),
-                                             np.asarray(mesh.vertex_colors), self.map_frame,
-                                             self.get_clock().now().to_msg()))
+        self.mesh_pub.publish(mesh_marker_cdr(np.asarray(mesh.vertices), np.asarray(mesh.triangles),
+                                              np.asarray(mesh.vertex_colors), self.map_frame,
+                                              self.get_clock().now().to_msg()))
         if self.save_dir and self._save(Path(self.save_dir)):
             self.writes.attempt(f'the finalize outputs to {self.save_dir}', self.session.write_finalize,
                                 Path(self.save_dir), stats, renders, views)

@@ -112,25 +112,32 @@ class RayPool:
         self.z = sample_depths(self.depth_obs * (1 + jitter), rc)
         self.x = o[:, None, :] + self.z[..., None] * d[:, None, :]
         r, s = self.z.shape
-        # in chunks: the search's float64 tables and the weights' (Q, K, 3) temporaries for a whole pool were the
-        # mapper's peak memory (the end of capture's refinement pool: 949 -> 1327 MB on 150 frames of the bundled
-        # bag; 1300 in chunks)
+        # in chunks, the neighbour indices kept as int32 until they are made local, and the points used marked
+        # instead of sorted out of the whole table: the search's float64 tables, the weights' (Q, K, 3)
+        # temporaries and a whole pool's index copies were the mapper's peak memory (the end of capture's
+        # refinement pool: 949 -> 1327 MB on 150 frames of the bundled bag; 1300 in chunks)
         xs, radius = self.x.reshape(-1, 3).cpu(), np.repeat(np.concatenate(rq), s)
         pos = torch.from_numpy(cloud.positions)
         idx, weights, valid = [], [], []
+        used = torch.zeros(len(cloud), dtype=torch.bool)
         for c in range(0, len(xs), POOL_CHUNK):
             x = xs[c:c + POOL_CHUNK]
             nb = cloud.neighbours(x.numpy(), radius[c:c + POOL_CHUNK], pc.knn)
             valid.append(nb.valid(pc.min_neighbors))
-            idx.append(nb.index.clone())                          # not a view that keeps the K+1 table alive
+            idx.append(nb.index.to(torch.int32))                  # not a view that keeps the K+1 table alive
+            used[nb.index[nb.index >= 0]] = True
             weights.append(inverse_square_weights(pos[nb.index.clamp(min=0)], x, nb.index >= 0, nb.taper_sq(pos, x)))
-        idx = torch.cat(idx)
+            del nb
         self.sample_valid = torch.cat(valid).reshape(r, s).float()
-        used = torch.unique(idx[idx >= 0])
+        used = torch.nonzero(used).squeeze(1)
         self.global_index = used                                  # the points whose features matter
         lookup = torch.full((len(cloud),), -1, dtype=torch.long)
         lookup[used] = torch.arange(len(used))
-        self.local = torch.where(idx >= 0, lookup[idx.clamp(min=0)], 0).to(self.x.device)
+        self.local = torch.empty((len(xs), pc.knn), dtype=torch.long)
+        for c, i in zip(range(0, len(xs), POOL_CHUNK), idx):
+            self.local[c:c + len(i)] = torch.where(i >= 0, lookup[i.clamp(min=0).long()], 0)
+        del idx
+        self.local = self.local.to(self.x.device)
         self.weights = torch.cat(weights).to(self.x.device)
         self.ray_valid = self.sample_valid.sum(1) >= rc.min_valid_samples
 

@@ -172,7 +172,7 @@ class MappingSession:
             write_bytes(out / name, safetensors_bytes(submap_arrays(s)))
             index.append({'id': s.id, 'file': name, 'points': len(s.cloud), 'keyframe_index': s.keyframe_index,
                           'keyframe_stamp': s.keyframe_stamp, 'frames': len(s.frames),
-                          'local_keyframes': len(s.mapper.keyframes), 'windows': s.windows})
+                          'local_keyframes': s.local_keyframe_count(), 'windows': s.windows})
         write_text(out / 'submaps.json', json.dumps({'submaps': index, 'frames': self.frames, 'mapped': self.mapped},
                                                    indent=2) + '\n')
         return out

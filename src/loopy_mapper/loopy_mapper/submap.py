@@ -42,10 +42,20 @@ class Submap:
     correction: np.ndarray = field(default_factory=lambda: np.eye(4))     # T_map<-submap
     frames: list = field(default_factory=list)                             # (stamp, T_wc) tracked inside
     windows: list = field(default_factory=list)                            # keyframe-window size per mapping
+    local_keyframes: int = 0                                               # how many it had, once completed
 
     @property
     def cloud(self) -> NeuralPointCloud:
         return self.mapper.cloud
+
+    def complete(self) -> None:
+        """No more mapping here: its local keyframes go (about 3 MB each as prepared frames, 69 of them on the
+        bundled bag: 230 MB of the mapper's memory); their count stays."""
+        self.local_keyframes = len(self.mapper.keyframes)
+        self.mapper.keyframes = []
+
+    def local_keyframe_count(self) -> int:
+        return len(self.mapper.keyframes) or self.local_keyframes
 
     def points_in_map(self) -> np.ndarray:
         return self.cloud.positions @ self.correction[:3, :3].T.astype(np.float32) + \
@@ -87,6 +97,7 @@ class SubmapSet:
         inherited = np.zeros((0, 2), np.int64)
         prev = self.active
         if prev is not None:
+            prev.complete()
             seen = visible_points(prev.cloud, frame, T_wc, self.tolerance)
             if len(seen):
                 new = cloud.add(prev.cloud.positions[seen], prev.cloud.r_query[seen], prev.cloud.f_geo[seen].clone(),
