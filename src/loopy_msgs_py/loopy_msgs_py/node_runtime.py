@@ -1,7 +1,9 @@
 """Start-up and shutdown shared by every Loopy node process."""
 from __future__ import annotations
 
+import ctypes
 import difflib
+import os
 import signal
 import sys
 import time
@@ -32,6 +34,25 @@ def drain(executor, limit_s: float = DRAIN_LIMIT_S) -> None:
         handler.result()
 
 
+M_ARENA_MAX = -8          # glibc's mallopt parameter
+MALLOC_ARENAS = 2
+
+
+def limit_malloc_arenas() -> None:
+    """At most MALLOC_ARENAS glibc heaps for the process (unless MALLOC_ARENA_MAX is set): glibc gives threads
+    their own heap when another is busy, up to 8 per core, and memory freed in one heap is not reused by another
+    (the mapper's finalize runs on a thread of its own). README command (1): peak RSS mapper 1488 -> 1299 MB,
+    tracker 1154 -> 1087 MB, loop closer 816 -> 741 MB, at the same speed (docs/deviations.md 43). Set here,
+    after the imports, rather than by the environment, so that a node started by hand gets it too (the
+    environment variable on the launcher gave the mapper 1243 MB). A no-op where the C library has no mallopt."""
+    if 'MALLOC_ARENA_MAX' in os.environ:
+        return
+    try:
+        ctypes.CDLL(None).mallopt(M_ARENA_MAX, MALLOC_ARENAS)
+    except (OSError, AttributeError):
+        pass
+
+
 def run_node(make_node: Callable[[], object], args=None) -> int:
     """Set the DDS environment, spin the node until SIGINT/SIGTERM or its own end, then let it save.
 
@@ -41,6 +62,7 @@ def run_node(make_node: Callable[[], object], args=None) -> int:
     holds, join worker threads). Signals only raise a flag, so a node is never torn down mid-callback; a
     signal first runs the callbacks of what has already arrived (``drain``).
     """
+    limit_malloc_arenas()
     apply_ros_environment()
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
