@@ -159,11 +159,16 @@ def test_weighted_rows_is_the_weighted_sum_of_gathered_rows_and_its_gradients():
     assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(got, want))
 
 
-def test_ray_pool_features_and_their_gradient_are_weighted_rows(mapped):
-    """The pool's own backward (its transposed table) gives the gradient torch's embedding_bag gives,
-    for a random subset of samples as a mapping iteration draws them, repeats included."""
+@pytest.mark.parametrize('transposed', [True, False])
+def test_ray_pool_features_and_their_gradient_are_weighted_rows(mapped, monkeypatch, transposed):
+    """The pool's own backward (its transposed table, or for a large pool an index_add_) gives the gradient
+    torch's embedding_bag gives, for a random subset of samples as a mapping iteration draws them, repeats
+    included."""
     cfg, m = mapped
+    if not transposed:
+        monkeypatch.setattr('loopy_mapper.mapping.TRANSPOSE_MAX_ENTRIES', 0)
     pool = RayPool(m.cloud, m.keyframes[:3], 500, cfg, np.random.default_rng(3))
+    assert (pool.t_sample is not None) == transposed
     g = torch.Generator().manual_seed(1)
     feats = torch.randn(len(pool.global_index), cfg.points.feature_dim, generator=g, requires_grad=True)
     q = torch.randint(0, pool.local.shape[0], (3000,), generator=g)

@@ -11,6 +11,8 @@ def test_environment_sets_profile_domain_and_logs(tmp_path):
     assert env['ROS_DOMAIN_ID'] == '42' and env['ROS_LOG_DIR'] == str(tmp_path)
     assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(fastdds_profile_path())
     assert env['RMW_IMPLEMENTATION'] == 'rmw_fastrtps_cpp'
+    assert env['OMP_NUM_THREADS'] == '1'
+    assert ros_environment(base={'OMP_NUM_THREADS': '4'})['OMP_NUM_THREADS'] == '4'   # the user's choice wins
     with pytest.raises(ValueError, match='0..101'):
         ros_environment(150)
     user = ros_environment(1, base={'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/mine.xml', 'HOME': '/root'})

@@ -88,6 +88,8 @@ def select_window(keyframes: list[Keyframe], current: Keyframe, window: int, rng
 
 
 POOL_CHUNK = 100_000    # samples per neighbour search while a ray pool is built
+TRANSPOSE_MAX_ENTRIES = 4_000_000   # a mapping step's pool holds 0.3M; sorting a refinement pool's 16M would
+                                    # take about 0.4 GB of temporaries
 
 
 class RayPool:
@@ -140,7 +142,9 @@ class RayPool:
         self.local = self.local.to(self.x.device)
         self.weights = torch.cat(weights).to(self.x.device)
         self.ray_valid = self.sample_valid.sum(1) >= rc.min_valid_samples
-        self._transpose(len(used))
+        self.t_sample = None
+        if self.local.numel() <= TRANSPOSE_MAX_ENTRIES:
+            self._transpose(len(used))
 
     def _transpose(self, n_points: int) -> None:
         """The (sample, weight) pairs of each point, grouped by point: the features' gradient is then one
@@ -169,7 +173,8 @@ class RayPool:
 
 class _PoolInterpolation(torch.autograd.Function):
     """weighted_rows over a pool's fixed neighbours and weights, its backward through the pool's transposed
-    table (the weights take no gradient: the samples do not move during a mapping call)."""
+    table, or for a pool too large for one, an index_add_ of the weighted rows (the weights take no gradient:
+    the samples do not move during a mapping call)."""
 
     @staticmethod
     def forward(ctx, feats: torch.Tensor, pool: RayPool, q: torch.Tensor) -> torch.Tensor:
@@ -179,8 +184,12 @@ class _PoolInterpolation(torch.autograd.Function):
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad: torch.Tensor):
-        pool = ctx.pool
-        per_sample = grad.new_zeros((pool.local.shape[0], grad.shape[1])).index_add_(0, ctx.q, grad)
+        pool, q = ctx.pool, ctx.q
+        if pool.t_sample is None:       # scattered into the rows instead (still no sort)
+            rows = (pool.weights[q][..., None] * grad[:, None, :]).reshape(-1, grad.shape[1])
+            return (grad.new_zeros((len(pool.global_index), grad.shape[1]))
+                    .index_add_(0, pool.local[q].reshape(-1), rows), None, None)
+        per_sample = grad.new_zeros((pool.local.shape[0], grad.shape[1])).index_add_(0, q, grad)
         return torch.nn.functional.embedding_bag(pool.t_sample, per_sample, pool.t_offsets,
                                                  per_sample_weights=pool.t_weight, mode='sum'), None, None
 
