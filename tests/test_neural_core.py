@@ -6,7 +6,7 @@ from scipy.spatial.transform import Rotation
 
 from loopy_mapper.decoders import Decoders, make_decoders
 from loopy_mapper.frame import prepare_frame, r_add_from_gradient, sample_pixels
-from loopy_mapper.mapping import Mapper, RayPool, world_rays
+from loopy_mapper.mapping import Mapper, world_rays
 from loopy_mapper.neural_point_cloud import NeuralPointCloud, weighted_rows
 from loopy_mapper.rendering import render_rays
 from loopy_msgs_py.slam_config import load_preset
@@ -157,28 +157,6 @@ def test_weighted_rows_is_the_weighted_sum_of_gathered_rows_and_its_gradients():
     got = torch.autograd.grad(out, (feats, weights), upstream)
     want = torch.autograd.grad(ref, (feats, weights), upstream)
     assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(got, want))
-
-
-@pytest.mark.parametrize('transposed', [True, False])
-def test_ray_pool_features_and_their_gradient_are_weighted_rows(mapped, monkeypatch, transposed):
-    """The pool's own backward (its transposed table, or for a large pool an index_add_) gives the gradient
-    torch's embedding_bag gives, for a random subset of samples as a mapping iteration draws them, repeats
-    included."""
-    cfg, m = mapped
-    if not transposed:
-        monkeypatch.setattr('loopy_mapper.mapping.TRANSPOSE_MAX_ENTRIES', 0)
-    pool = RayPool(m.cloud, m.keyframes[:3], 500, cfg, np.random.default_rng(3))
-    assert (pool.t_sample is not None) == transposed
-    g = torch.Generator().manual_seed(1)
-    feats = torch.randn(len(pool.global_index), cfg.points.feature_dim, generator=g, requires_grad=True)
-    q = torch.randint(0, pool.local.shape[0], (3000,), generator=g)
-    out = pool.features(feats, q)
-    ref = weighted_rows(feats, pool.local[q], pool.weights[q])
-    assert torch.equal(out, ref)
-    upstream = torch.randn(out.shape, generator=g)
-    got, = torch.autograd.grad(out, feats, upstream)
-    want, = torch.autograd.grad(ref, feats, upstream)
-    assert got.abs().max() > 0 and torch.allclose(got, want, atol=1e-5)
 
 
 def test_rays_without_neighbours_are_excluded():

@@ -88,8 +88,6 @@ def select_window(keyframes: list[Keyframe], current: Keyframe, window: int, rng
 
 
 POOL_CHUNK = 100_000    # samples per neighbour search while a ray pool is built
-TRANSPOSE_MAX_ENTRIES = 4_000_000   # a mapping step's pool holds 0.3M; sorting a refinement pool's 16M would
-                                    # take about 0.4 GB of temporaries
 
 
 class RayPool:
@@ -142,21 +140,6 @@ class RayPool:
         self.local = self.local.to(self.x.device)
         self.weights = torch.cat(weights).to(self.x.device)
         self.ray_valid = self.sample_valid.sum(1) >= rc.min_valid_samples
-        self.t_sample = None
-        if self.local.numel() <= TRANSPOSE_MAX_ENTRIES:
-            self._transpose(len(used))
-
-    def _transpose(self, n_points: int) -> None:
-        """The (sample, weight) pairs of each point, grouped by point: the features' gradient is then one
-        embedding_bag over the samples' gradients. torch's own backward of embedding_bag sorts the indices
-        at every call, a fifth of a mapping step (docs/deviations.md 44); the pool's table is fixed."""
-        flat, w = self.local.reshape(-1), self.weights.reshape(-1)
-        entries = torch.nonzero(w > 0).squeeze(1)
-        entries = entries[torch.argsort(flat[entries], stable=True)]
-        self.t_sample = (entries // self.local.shape[1]).to(torch.int32)
-        self.t_weight = w[entries]
-        counts = torch.bincount(flat[entries], minlength=n_points)
-        self.t_offsets = torch.cat([counts.new_zeros(1), counts.cumsum(0)[:-1]]).to(torch.int32)
 
     def __len__(self) -> int:
         return len(self.depth_obs)
@@ -167,31 +150,8 @@ class RayPool:
         return (rays[:, None] * s + torch.arange(s, device=rays.device)[None]).reshape(-1)
 
     def features(self, feats: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
-        """Interpolated ``feats`` (one row per pool point) at the flat pool samples q, (len(q), C)."""
-        return _PoolInterpolation.apply(feats, self, q)
-
-
-class _PoolInterpolation(torch.autograd.Function):
-    """weighted_rows over a pool's fixed neighbours and weights, its backward through the pool's transposed
-    table, or for a pool too large for one, an index_add_ of the weighted rows (the weights take no gradient:
-    the samples do not move during a mapping call)."""
-
-    @staticmethod
-    def forward(ctx, feats: torch.Tensor, pool: RayPool, q: torch.Tensor) -> torch.Tensor:
-        ctx.pool, ctx.q = pool, q
-        return weighted_rows(feats, pool.local[q], pool.weights[q])
-
-    @staticmethod
-    @torch.autograd.function.once_differentiable
-    def backward(ctx, grad: torch.Tensor):
-        pool, q = ctx.pool, ctx.q
-        if pool.t_sample is None:       # scattered into the rows instead (still no sort)
-            rows = (pool.weights[q][..., None] * grad[:, None, :]).reshape(-1, grad.shape[1])
-            return (grad.new_zeros((len(pool.global_index), grad.shape[1]))
-                    .index_add_(0, pool.local[q].reshape(-1), rows), None, None)
-        per_sample = grad.new_zeros((pool.local.shape[0], grad.shape[1])).index_add_(0, q, grad)
-        return torch.nn.functional.embedding_bag(pool.t_sample, per_sample, pool.t_offsets,
-                                                 per_sample_weights=pool.t_weight, mode='sum'), None, None
+        """Interpolated ``feats`` at the flat pool samples q, (len(q), C)."""
+        return weighted_rows(feats, self.local[q], self.weights[q])
 
 
 def preload_optimizer_runtime() -> threading.Thread:
