@@ -44,7 +44,7 @@ def ros_environment(domain_id: int | None = None, log_dir: str | os.PathLike | N
         env['ROS_LOG_DIR'] = tempfile.mkdtemp(prefix='loopy-roslog-')
     env.setdefault('PYTHONUNBUFFERED', '1')
     # Open3D's OpenMP regions on one thread each (torch's pools are sized by the nodes): three busy nodes on
-    # two cores with two OpenMP threads each spent 9 % more CPU for the same capture (docs/deviations.md 44)
+    # two cores with two OpenMP threads each spent about 10 % more CPU for the same capture (docs/deviations.md 44)
     env.setdefault('OMP_NUM_THREADS', '1')
     return env
 
