@@ -22,7 +22,7 @@ def fastdds_profile_path() -> Path:
 
 def ros_environment(domain_id: int | None = None, log_dir: str | os.PathLike | None = None,
                     base: dict[str, str] | None = None) -> dict[str, str]:
-    """Environment for a (child) process: base env plus Loopy's DDS settings.
+    """Environment for a (child) process: base env plus Loopy's DDS settings and one OpenMP thread.
 
     ``domain_id`` must be 0..101 (higher ids fail with Fast DDS on loopback). ``LD_LIBRARY_PATH`` and the
     ROS wheels' bootstrap guard travel together because they are inherited from ``base`` untouched.
