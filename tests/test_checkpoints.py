@@ -3,6 +3,7 @@ would have."""
 import json
 
 import numpy as np
+import open3d.core as o3c
 import pytest
 
 from conftest import BUNDLED_BAG
@@ -20,6 +21,12 @@ def frames():
     fr, _ = read_bag_frames(BUNDLED_BAG)
     _, gt = read_ground_truth(BUNDLED_BAG)
     return list(fr)[:12], gt[:12]
+
+
+def active_weight(voxel_grid) -> float:
+    """The summed integration weight of a TSDF's allocated blocks."""
+    active = voxel_grid.hashmap().active_buf_indices().to(o3c.int64)
+    return float(voxel_grid.attribute('weight')[active].sum().item())
 
 
 def test_a_tracker_restored_from_its_checkpoint_tracks_on_as_the_killed_one(frames, tmp_path):
@@ -43,8 +50,7 @@ def test_a_tracker_restored_from_its_checkpoint_tracks_on_as_the_killed_one(fram
     ma, mb = a.prior._model, b.prior._model
     assert mb.frames == ma.frames == 6 and mb.pending and np.allclose(mb.anchor, ma.anchor)
     assert mb.model.voxel_grid.hashmap().size() == ma.model.voxel_grid.hashmap().size()
-    assert len(mb.model.voxel_grid.extract_point_cloud().point.positions) == \
-        len(ma.model.voxel_grid.extract_point_cloud().point.positions)
+    assert active_weight(mb.model.voxel_grid) == active_weight(ma.model.voxel_grid) > 0
     for f in fr[7:]:
         ta = a.track(f.rgb, f.depth, f.intrinsics, int(f.stamp * 1e9))
         tb = b.track(f.rgb, f.depth, f.intrinsics, int(f.stamp * 1e9))

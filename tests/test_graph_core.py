@@ -226,6 +226,43 @@ def test_model_alignment_stays_within_its_block_budget_and_keeps_aligning():
         assert T is not None and np.linalg.norm((np.linalg.inv(gt[-1]) @ T)[:3, 3]) < 0.013
 
 
+def test_the_colour_free_model_holds_the_tsdf_of_open3ds_dense_slam_model():
+    """The prior's DepthModel is Open3D's t.pipelines.slam.Model without colour voxels: the same blocks, TSDF
+    and weights, voxel for voxel, after the same frames (docs/deviations.md 45)."""
+    import open3d as o3d
+    import open3d.core as o3c
+    from loopy_msgs_py.synthetic.generate import SequenceSpec
+    from loopy_msgs_py.synthetic.renderer import RoomRenderer
+    from loopy_msgs_py.synthetic.room import build_room
+    from loopy_msgs_py.synthetic.trajectory import loop_trajectory
+    from loopy_tracker.motion_prior import DepthModel
+    intr = SequenceSpec().intrinsics()
+    renderer = RoomRenderer(build_room(0), intr)
+    K = o3c.Tensor(intr.K.astype(np.float64))
+    ours = DepthModel(0.01)
+    theirs = o3d.t.pipelines.slam.Model(0.01, 16, 10000, o3c.Tensor(np.eye(4)), o3c.Device('CPU:0'))
+    frame = o3d.t.pipelines.slam.Frame(intr.height, intr.width, K, o3c.Device('CPU:0'))
+    for i, T in enumerate(loop_trajectory(300)[:40:8]):
+        rgb, depth, _ = renderer.render(T)
+        depth_mm = o3d.t.geometry.Image(o3c.Tensor((np.where(np.isfinite(depth), depth, 0) * 1000).astype(np.uint16)))
+        frame.set_data_from_image('depth', depth_mm)
+        frame.set_data_from_image('color', o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb))))
+        theirs.update_frame_pose(i, o3c.Tensor(T))
+        theirs.integrate(frame, 1000.0, 3.0, 8.0)
+        ours.integrate(depth_mm, K, T, 1000.0, 3.0, 8.0)
+
+    def voxels(grid):
+        active = grid.hashmap().active_buf_indices().to(o3c.int64)
+        keys = grid.hashmap().key_tensor()[active].numpy()
+        order = np.lexsort(keys.T)
+        weight = grid.attribute('weight')[active].numpy().reshape(len(keys), -1)[order].astype(np.float64)
+        tsdf = grid.attribute('tsdf')[active].numpy().reshape(len(keys), -1)[order]
+        return keys[order], weight, np.where(weight > 0, tsdf, 0)
+    (k0, w0, t0), (k1, w1, t1) = voxels(ours.voxel_grid), voxels(theirs.voxel_grid)
+    assert len(k0) > 1000 and np.array_equal(k0, k1)
+    assert np.array_equal(w0, w1) and w0.max() >= 5 and np.array_equal(t0, t1)
+
+
 def test_tracking_and_mapping_sessions_agree_on_submaps_and_mapped_frames(bag_frames):
     """The tracker's decisions drive the mapper: same submap starts, same mapped frames, and a model. The
     schedule travels with each frame, so a frame the mapper never gets (frame 2) shifts nothing."""

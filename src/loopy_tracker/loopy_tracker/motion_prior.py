@@ -5,8 +5,8 @@ of a centimetre in that guess is not recovered and compounds (measured, docs/dev
 ``odometry`` option starts instead from Open3D's frame-to-frame hybrid (photometric + geometric) RGB-D
 odometry, falling back to constant velocity when odometry fails. Two Open3D implementations are offered:
 ``legacy`` (``pipelines.odometry.compute_rgbd_odometry``) and ``tensor`` (``t.pipelines.odometry``).
-``model`` starts from the legacy guess and aligns the frame to a TSDF of the frames tracked so far (Open3D
-``t.pipelines.slam.Model``, point-to-plane ICP against its ray cast, as Open3D's dense SLAM does): frame-to-model,
+``model`` starts from the legacy guess and aligns the frame to a TSDF of the frames tracked so far
+(point-to-plane ICP against its ray cast, as Open3D's dense SLAM ``t.pipelines.slam.Model`` does): frame-to-model,
 so the guess does not accumulate frame-to-frame drift. bench/bench_motion_prior.py measures them.
 """
 from __future__ import annotations
@@ -52,6 +52,33 @@ def constant_velocity(prev: np.ndarray, prev2: np.ndarray | None) -> np.ndarray:
     return prev if prev2 is None else prev @ (np.linalg.inv(prev2) @ prev)
 
 
+class DepthModel:
+    """Open3D's dense-SLAM model (``t.pipelines.slam.Model``: a TSDF integrated in the last frame's frustum
+    blocks and ray cast in them) without its colour voxels: point-to-plane ICP never reads colour, which cost
+    a third of the integration (72 -> 43 to 48 ms a QVGA frame at 1 cm) and a third of a voxel's bytes (the
+    bundled bag's 6,800 blocks: 110 MB). Open3D integrates depth alone only into float weights (its model
+    counts in uint16; the counts are the same integers), so the TSDF and its ray cast are Open3D's model's
+    (docs/deviations.md 45)."""
+
+    def __init__(self, voxel: float):
+        self.voxel_grid = o3d.t.geometry.VoxelBlockGrid(('tsdf', 'weight'), (o3c.float32, o3c.float32), (1, 1),
+                                                        voxel, 16, INITIAL_BLOCKS, o3c.Device('CPU:0'))
+        self.frustum = None     # the blocks of the last integrated frame, which the ray cast searches
+
+    def integrate(self, depth, K, pose: np.ndarray, depth_scale: float, depth_max: float, trunc: float) -> None:
+        extrinsic = o3c.Tensor(np.linalg.inv(pose))
+        self.frustum = self.voxel_grid.compute_unique_block_coordinates(depth, K, extrinsic, depth_scale,
+                                                                        depth_max, trunc)
+        self.voxel_grid.integrate(self.frustum, depth, K, extrinsic, depth_scale, depth_max, trunc)
+
+    def ray_cast(self, K, pose: np.ndarray, width: int, height: int, depth_scale: float, depth_min: float,
+                 depth_max: float, weight_threshold: float, trunc: float):
+        """The model's depth image seen from ``pose`` (camera to model)."""
+        out = self.voxel_grid.ray_cast(self.frustum, K, o3c.Tensor(np.linalg.inv(pose)), width, height, ['depth'],
+                                       depth_scale, depth_min, depth_max, weight_threshold, trunc)
+        return o3d.t.geometry.Image(out['depth'])
+
+
 class ModelAlignment:
     """Frame-to-model point-to-plane ICP against a TSDF that integrates each frame at its tracked pose.
 
@@ -71,52 +98,41 @@ class ModelAlignment:
     def __init__(self, intr: Intrinsics, voxel: float, depth_max: float, depth_min: float = 0.1,
                  max_blocks: int = 0, model=None):
         """``model``: an empty one made beforehand (``new_model``), else one is made here."""
-        K = o3c.Tensor(intr.K.astype(np.float64))
-        self.device = o3c.Device('CPU:0')
+        self.K, self.width, self.height = o3c.Tensor(intr.K.astype(np.float64)), intr.width, intr.height
         self.voxel, self.depth_min, self.depth_max, self.max_blocks = voxel, depth_min, depth_max, max_blocks
-        self.model = self._new_model() if model is None else model
+        self.model = new_model(voxel) if model is None else model
         self.rebuilds = 0
-        self.recent: deque = deque(maxlen=self.REBUILD_FRAMES)   # (depth, colour, pose in model) to rebuild from
-        self.input = o3d.t.pipelines.slam.Frame(intr.height, intr.width, K, self.device)
-        self.raycast = o3d.t.pipelines.slam.Frame(intr.height, intr.width, K, self.device)
+        self.recent: deque = deque(maxlen=self.REBUILD_FRAMES)   # (depth, pose in model) to rebuild from
+        self.last = None            # (depth, colour) images of the newest frame
+        self.no_color = o3d.t.geometry.Image(o3c.Tensor(np.zeros((intr.height, intr.width, 3), np.float32)))
         self.criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in (6, 3, 1)]
         self.frames = 0
-        self.pending = False        # the input frame holds the last frame, integrated at its final pose next time
+        self.pending = False        # the last frame is integrated at its final pose when the next one comes
         self.anchor: np.ndarray | None = None     # T_model<-world: the inverse of the first pose seen
-
-    def _new_model(self):
-        return new_model(self.voxel)
 
     def _integrate(self, pose_in_model: np.ndarray) -> None:
         """The input frame into the model at this pose. A full model is rebuilt from the newest frames, newest
         first, until it holds half its blocks, so that rebuilds stay rare."""
         if self.max_blocks and self.model.voxel_grid.hashmap().size() > self.max_blocks:
-            self.model = self._new_model()
+            self.model = new_model(self.voxel)
             self.rebuilds += 1
             self.frames = 0
-            for depth, color, pose in reversed(self.recent):
+            for depth, pose in reversed(self.recent):
                 if self.model.voxel_grid.hashmap().size() >= self.max_blocks // 2:
                     break
-                self.input.set_data_from_image('depth', depth)
-                self.input.set_data_from_image('color', color)
-                self._integrate_input(pose)
-            self.input.set_data_from_image('depth', self.last[0])
-            self.input.set_data_from_image('color', self.last[1])
-        self._integrate_input(pose_in_model)
+                self._integrate_depth(depth, pose)
+        self._integrate_depth(self.last[0], pose_in_model)
         if self.max_blocks:
-            self.recent.append((*self.last, pose_in_model))
+            self.recent.append((self.last[0], pose_in_model))
 
-    def _integrate_input(self, pose: np.ndarray) -> None:
-        self.model.update_frame_pose(self.frames, o3c.Tensor(pose))
-        self.model.integrate(self.input, 1000.0, self.depth_max, 8.0)
+    def _integrate_depth(self, depth, pose: np.ndarray) -> None:
+        self.model.integrate(depth, self.K, pose, 1000.0, self.depth_max, 8.0)
         self.frames += 1
 
     def _set_input(self, rgb_u8: np.ndarray, depth_m: np.ndarray) -> None:
         depth_mm = (np.where(np.isfinite(depth_m), depth_m, 0) * 1000).clip(0, 65535).astype(np.uint16)
         self.last = (o3d.t.geometry.Image(o3c.Tensor(depth_mm)),
                      o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb_u8))))
-        self.input.set_data_from_image('depth', self.last[0])
-        self.input.set_data_from_image('color', self.last[1])
 
     def resume(self, recent: list[tuple], first_pose: np.ndarray) -> None:
         """After a restart: the model rebuilt from the newest frames (rgb, depth, intrinsics, pose) at their
@@ -139,17 +155,21 @@ class ModelAlignment:
     def _align(self, rgb_u8, depth_m, guess, prev_pose, min_fitness):
         if self.anchor is None and prev_pose is not None:
             self.anchor = np.linalg.inv(prev_pose)
-        if self.pending and prev_pose is not None:       # the input frame still holds the last frame
+        if self.pending and prev_pose is not None:       # the last frame waits for its final pose
             self._integrate(self.anchor @ prev_pose)
         self._set_input(rgb_u8, depth_m)
         self.pending = True
         if self.frames == 0:
             return None
-        self.model.update_frame_pose(self.frames, o3c.Tensor(self.anchor @ guess))
-        self.model.synthesize_model_frame(self.raycast, 1000.0, self.depth_min, self.depth_max, 8.0, False)
+        # as Open3D's model: the ray cast trusts voxels seen in up to 3 frames, ICP starts at the guess
+        model_depth = self.model.ray_cast(self.K, self.anchor @ guess, self.width, self.height, 1000.0,
+                                          self.depth_min, self.depth_max, min(self.frames, 3.0), 8.0)
         try:
-            res = self.model.track_frame_to_model(self.input, self.raycast, 1000.0, self.depth_max, 0.07,
-                                                  o3d.t.pipelines.odometry.Method.PointToPlane, self.criteria)
+            res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
+                o3d.t.geometry.RGBDImage(self.last[1], self.last[0]),
+                o3d.t.geometry.RGBDImage(self.no_color, model_depth), self.K, o3c.Tensor(np.eye(4)), 1000.0,
+                self.depth_max, self.criteria, o3d.t.pipelines.odometry.Method.PointToPlane,
+                o3d.t.pipelines.odometry.OdometryLossParams(0.07))
         except RuntimeError:
             return None
         delta = res.transformation.numpy()
@@ -158,10 +178,10 @@ class ModelAlignment:
         return guess @ delta
 
 
-def new_model(voxel: float):
+def new_model(voxel: float) -> DepthModel:
     """An empty TSDF model. Making one allocates its whole hash map: 0.35 s on this machine, over 1 s beside
     the mapper, which a live tracker cannot spend on its first frame."""
-    return o3d.t.pipelines.slam.Model(voxel, 16, INITIAL_BLOCKS, o3c.Tensor(np.eye(4)), o3c.Device('CPU:0'))
+    return DepthModel(voxel)
 
 
 class MotionPrior:
