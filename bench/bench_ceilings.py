@@ -77,7 +77,7 @@ def fused_depth_f1(frames, poses, culled_gt, voxel: float) -> dict:
     """F1 at 1 cm (and its parts) of every 10th frame's depth fused at ``poses``, against the culled GT mesh."""
     volume = TSDFVolume(voxel, 4 * voxel, block_count=4000)
     for k in range(0, len(frames), 10):
-        volume.integrate(np.nan_to_num(frames[k].depth), frames[k].rgb, frames[k].intrinsics, poses[k])
+        volume.integrate(np.nan_to_num(frames[k].depth), frames[k].intrinsics, poses[k])
     m = mesh_metrics(volume.mesh(), culled_gt, threshold=0.01)
     return {k: m[k] for k in ('f1_1cm', 'precision_1cm', 'recall_1cm')}
 

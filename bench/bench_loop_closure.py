@@ -45,7 +45,7 @@ def main() -> None:
         surf = SubmapSurface()
         for f, T in zip(frames[s * a.submap_frames:(s + 1) * a.submap_frames], gt[s * a.submap_frames:]):
             t0 = time.monotonic()
-            surf.integrate(f.depth, f.rgb, f.intrinsics, T)
+            surf.integrate(f.depth, f.intrinsics, T)
             t_int.append(time.monotonic() - t0)
         t0 = time.monotonic()
         clouds.append(surf.point_cloud())

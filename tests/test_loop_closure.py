@@ -68,8 +68,8 @@ def test_vocabulary_train_lookup_and_dbow2_text_round_trip(tmp_path, room):
 def surface(rend, intr, poses, offset=np.eye(4)):
     s = SubmapSurface()
     for T in poses:
-        rgb, depth, _ = rend.render(T)
-        s.integrate(depth, rgb, intr, offset @ T)
+        _, depth, _ = rend.render(T)
+        s.integrate(depth, intr, offset @ T)
     return s.point_cloud()
 
 

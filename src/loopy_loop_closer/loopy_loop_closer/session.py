@@ -109,7 +109,7 @@ class LoopCloserSession:
         if link is not None and link[0] in self.submaps and link[0] != submap_id and link[0] not in rec.links:
             rec.links[link[0]] = link[1] @ np.linalg.inv(T_local)
             self.stats.links_received += 1
-        rec.surface.integrate(depth, rgb, intr, T_local)
+        rec.surface.integrate(depth, intr, T_local)
 
     def complete(self, sid: int) -> None:
         """Submap ``sid`` will get no more frames: extract its surface and queue its registrations."""

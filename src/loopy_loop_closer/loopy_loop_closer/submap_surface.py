@@ -20,8 +20,8 @@ class SubmapSurface:
     def frames(self) -> int:
         return self.volume.frames
 
-    def integrate(self, depth_m: np.ndarray, rgb_u8: np.ndarray, intr: Intrinsics, T_wc: np.ndarray) -> None:
-        self.volume.integrate(depth_m, rgb_u8, intr, T_wc)
+    def integrate(self, depth_m: np.ndarray, intr: Intrinsics, T_wc: np.ndarray) -> None:
+        self.volume.integrate(depth_m, intr, T_wc)
 
     def point_cloud(self) -> o3d.geometry.PointCloud:
         """The fused surface's vertices with normals (empty before any frame)."""

@@ -124,12 +124,11 @@ def image_quality(renders, views, suffix: str = '') -> dict:
 
 
 def mesh_from_depth(renders, views, voxel: float, truncation_voxels: float = 4.0) -> o3d.geometry.TriangleMesh:
-    """TSDF fusion of rendered depth, marching cubes; rays without neighbours are left out. The grid needs a
-    colour attribute (deviation 22); the vertices are coloured afterwards by ``color_vertices``."""
+    """TSDF fusion of rendered depth, marching cubes; rays without neighbours are left out. The vertices are
+    coloured afterwards by ``color_vertices``."""
     volume = TSDFVolume(voxel, truncation_voxels * voxel, block_count=8000)
     for (depth, _, valid), (f, T) in zip(renders, views):
-        grey = np.full((*depth.shape, 3), 128, np.uint8)
-        volume.integrate(np.where(valid & (depth > 0), depth, 0), grey, f.intrinsics, T)
+        volume.integrate(np.where(valid & (depth > 0), depth, 0), f.intrinsics, T)
     return volume.mesh()
 
 

@@ -1,11 +1,12 @@
 """TSDF fusion with Open3D's tensor VoxelBlockGrid, as the loop closer (submap surfaces) and the mapper
 (final mesh) both need it.
 
-open3d 0.20 traps, measured: the legacy ScalableTSDFVolume extracts nothing; a grid without a colour
-attribute fails to extract; integration takes (float depth, float colour) or (uint16 depth, uint8 colour);
-extraction keeps voxels whose weight is strictly above the threshold (one frame gives weight 1). Here depth
-goes in as uint16 millimetres and colour as uint8, into uint16 weight and colour voxels (12 bytes a voxel),
-and the block hash map grows from a small start.
+Depth only: no user reads a colour voxel (registration reads the surface's vertices and normals, the final
+mesh is coloured by the colour decoder afterwards), and colour cost a third of each integration and of each
+voxel's bytes (docs/deviations.md 46). open3d 0.20 traps, measured: the legacy ScalableTSDFVolume extracts
+nothing; a grid without colour extracts a triangle mesh but no point cloud; depth alone integrates only into
+float weights; extraction keeps voxels whose weight is strictly above the threshold (one frame gives weight
+1). Depth goes in as uint16 millimetres, into float TSDF and weight voxels (8 bytes a voxel).
 """
 from __future__ import annotations
 
@@ -26,21 +27,19 @@ class TSDFVolume:
 
     def __init__(self, voxel_size: float, truncation: float, depth_max: float = 6.0, block_count: int = 1000):
         self.voxel_size, self.truncation, self.depth_max = voxel_size, truncation, depth_max
-        self.grid = o3d.t.geometry.VoxelBlockGrid(('tsdf', 'weight', 'color'), (o3c.float32, o3c.uint16, o3c.uint16),
-                                                  ((1,), (1,), (3,)), voxel_size, BLOCK_RESOLUTION, block_count,
+        self.grid = o3d.t.geometry.VoxelBlockGrid(('tsdf', 'weight'), (o3c.float32, o3c.float32), ((1,), (1,)), voxel_size, BLOCK_RESOLUTION, block_count,
                                                   o3c.Device('CPU:0'))
         self.frames = 0
 
-    def integrate(self, depth_m: np.ndarray, rgb_u8: np.ndarray, intr: Intrinsics, T_wc: np.ndarray) -> None:
-        """One RGB-D frame (depth in metres, 0 / non-finite invalid) at camera-to-volume pose T_wc."""
+    def integrate(self, depth_m: np.ndarray, intr: Intrinsics, T_wc: np.ndarray) -> None:
+        """One depth frame (metres, 0 / non-finite invalid) at camera-to-volume pose T_wc."""
         mm = np.round(np.clip(np.nan_to_num(depth_m, nan=0.0, posinf=0.0, neginf=0.0), 0, 65.535) * 1000)
         depth = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(mm.astype(np.uint16))))
-        color = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb_u8, np.uint8)))
         K = o3c.Tensor(intr.K.astype(np.float64))
         extrinsic = o3c.Tensor(np.linalg.inv(T_wc).astype(np.float64))
         trunc = self.truncation / self.voxel_size
         blocks = self.grid.compute_unique_block_coordinates(depth, K, extrinsic, 1000.0, self.depth_max, trunc)
-        self.grid.integrate(blocks, depth, color, K, K, extrinsic, 1000.0, self.depth_max, trunc)
+        self.grid.integrate(blocks, depth, K, extrinsic, 1000.0, self.depth_max, trunc)
         self.frames += 1
 
     def mesh(self, weight_threshold: float = 1.5) -> o3d.geometry.TriangleMesh:
