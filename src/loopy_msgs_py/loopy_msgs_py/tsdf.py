@@ -2,11 +2,12 @@
 (final mesh) both need it.
 
 Depth only: no user reads a colour voxel (registration reads the surface's vertices and normals, the final
-mesh is coloured by the colour decoder afterwards), and colour cost a third of each integration and of each
-voxel's bytes (docs/deviations.md 46). open3d 0.20 traps, measured: the legacy ScalableTSDFVolume extracts
-nothing; a grid without colour extracts a triangle mesh but no point cloud; depth alone integrates only into
-float weights; extraction keeps voxels whose weight is strictly above the threshold (one frame gives weight
-1). Depth goes in as uint16 millimetres, into float TSDF and weight voxels (8 bytes a voxel).
+mesh is coloured by the colour decoder afterwards), and colour cost about 40 % of each integration and a
+third of each voxel's bytes (docs/deviations.md 46). open3d 0.20 traps, measured: the legacy
+ScalableTSDFVolume extracts nothing; a grid without colour extracts a triangle mesh but no point cloud;
+depth alone integrates only into float weights; extraction keeps voxels whose weight is strictly above the
+threshold (one frame gives weight 1). Depth goes in as uint16 millimetres, into float TSDF and weight voxels
+(8 bytes a voxel).
 """
 from __future__ import annotations
 
@@ -27,8 +28,8 @@ class TSDFVolume:
 
     def __init__(self, voxel_size: float, truncation: float, depth_max: float = 6.0, block_count: int = 1000):
         self.voxel_size, self.truncation, self.depth_max = voxel_size, truncation, depth_max
-        self.grid = o3d.t.geometry.VoxelBlockGrid(('tsdf', 'weight'), (o3c.float32, o3c.float32), ((1,), (1,)), voxel_size, BLOCK_RESOLUTION, block_count,
-                                                  o3c.Device('CPU:0'))
+        self.grid = o3d.t.geometry.VoxelBlockGrid(('tsdf', 'weight'), (o3c.float32, o3c.float32), ((1,), (1,)),
+                                                  voxel_size, BLOCK_RESOLUTION, block_count, o3c.Device('CPU:0'))
         self.frames = 0
 
     def integrate(self, depth_m: np.ndarray, intr: Intrinsics, T_wc: np.ndarray) -> None:
