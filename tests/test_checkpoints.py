@@ -48,9 +48,9 @@ def test_a_tracker_restored_from_its_checkpoint_tracks_on_as_the_killed_one(fram
     assert b.submap_id == a.submap_id and np.allclose(b.keyframe_local, a.keyframe_local)
     # the model TSDF holds the same frames at the same poses (integration is per voxel, so it repeats exactly)
     ma, mb = a.prior._model, b.prior._model
-    assert mb.frames == ma.frames == 6 and mb.pending and np.allclose(mb.anchor, ma.anchor)
-    assert mb.model.voxel_grid.hashmap().size() == ma.model.voxel_grid.hashmap().size()
-    assert active_weight(mb.model.voxel_grid) == active_weight(ma.model.voxel_grid) > 0
+    assert mb.model.frames == ma.model.frames == 6 and mb.pending and np.allclose(mb.anchor, ma.anchor)
+    assert mb.model.grid.hashmap().size() == ma.model.grid.hashmap().size()
+    assert active_weight(mb.model.grid) == active_weight(ma.model.grid) > 0
     for f in fr[7:]:
         ta = a.track(f.rgb, f.depth, f.intrinsics, int(f.stamp * 1e9))
         tb = b.track(f.rgb, f.depth, f.intrinsics, int(f.stamp * 1e9))

@@ -160,19 +160,19 @@ def test_model_alignment_pulls_a_wrong_guess_onto_the_tsdf():
     intr = SequenceSpec().intrinsics()
     renderer = RoomRenderer(build_room(0), intr)
     gt = loop_trajectory(300)[:6]
-    frames = [renderer.render(T)[:2] for T in gt]
+    depths = [renderer.render(T)[1] for T in gt]
     align = ModelAlignment(intr, voxel=0.01, depth_max=3.0)
-    for k, (rgb, depth) in enumerate(frames[:-1]):
-        assert align.align(rgb, depth, gt[k], gt[k - 1] if k else None, min_fitness=0.3) is not None or k == 0
+    for k, depth in enumerate(depths[:-1]):
+        assert align.align(depth, gt[k], gt[k - 1] if k else None, min_fitness=0.3) is not None or k == 0
     off = np.eye(4)
     off[:3, :3] = Rotation.from_euler('xyz', [1.0, -0.5, 0.5], degrees=True).as_matrix()
     off[:3, 3] = [0.015, -0.01, 0.01]
-    T = align.align(*frames[-1], gt[-1] @ off, gt[-2], min_fitness=0.3)
+    T = align.align(depths[-1], gt[-1] @ off, gt[-2], min_fitness=0.3)
     err = np.linalg.inv(gt[-1]) @ T
     assert np.linalg.norm(err[:3, 3]) < 0.013
     assert np.degrees(Rotation.from_matrix(err[:3, :3]).magnitude()) < 0.25
     # a frame without depth is not aligned: the caller keeps its guess
-    assert align.align(frames[-1][0], np.zeros_like(frames[-1][1]), gt[-1], T, min_fitness=0.3) is None
+    assert align.align(np.zeros_like(depths[-1]), gt[-1], T, min_fitness=0.3) is None
 
 
 def test_a_prepared_prior_tracks_its_first_frames_in_the_model_it_made_beforehand():
@@ -210,19 +210,19 @@ def test_model_alignment_stays_within_its_block_budget_and_keeps_aligning():
     intr = SequenceSpec().intrinsics()
     renderer = RoomRenderer(build_room(0), intr)
     gt = loop_trajectory(300)[::10]                       # a lap in 30 frames
-    frames = [renderer.render(T)[:2] for T in gt]
+    depths = [renderer.render(T)[1] for T in gt]
     unbounded, bounded = ModelAlignment(intr, 0.01, 3.0), ModelAlignment(intr, 0.01, 3.0, max_blocks=1500)
     sizes = []
-    for k, (rgb, depth) in enumerate(frames[:-1]):
+    for k, depth in enumerate(depths[:-1]):
         for a in (unbounded, bounded):
-            a.align(rgb, depth, gt[k], gt[k - 1] if k else None, min_fitness=0.3)
-        sizes.append(bounded.model.voxel_grid.hashmap().size())
-    assert unbounded.model.voxel_grid.hashmap().size() > 2 * 1500 and bounded.rebuilds >= 1
+            a.align(depth, gt[k], gt[k - 1] if k else None, min_fitness=0.3)
+        sizes.append(bounded.model.grid.hashmap().size())
+    assert unbounded.model.grid.hashmap().size() > 2 * 1500 and bounded.rebuilds >= 1
     assert max(sizes) <= 1500 + max(np.diff(sizes, prepend=0))   # over by at most one frame's new blocks
     off = np.eye(4)
     off[:3, 3] = [0.015, -0.01, 0.01]
     for a in (unbounded, bounded):
-        T = a.align(*frames[-1], gt[-1] @ off, gt[-2], min_fitness=0.3)
+        T = a.align(depths[-1], gt[-1] @ off, gt[-2], min_fitness=0.3)
         assert T is not None and np.linalg.norm((np.linalg.inv(gt[-1]) @ T)[:3, 3]) < 0.013
 
 
@@ -239,7 +239,7 @@ def test_the_colour_free_model_holds_the_tsdf_of_open3ds_dense_slam_model():
     intr = SequenceSpec().intrinsics()
     renderer = RoomRenderer(build_room(0), intr)
     K = o3c.Tensor(intr.K.astype(np.float64))
-    ours = DepthModel(0.01)
+    ours = DepthModel(0.01, 3.0)
     theirs = o3d.t.pipelines.slam.Model(0.01, 16, 10000, o3c.Tensor(np.eye(4)), o3c.Device('CPU:0'))
     frame = o3d.t.pipelines.slam.Frame(intr.height, intr.width, K, o3c.Device('CPU:0'))
     for i, T in enumerate(loop_trajectory(300)[:40:8]):
@@ -249,7 +249,7 @@ def test_the_colour_free_model_holds_the_tsdf_of_open3ds_dense_slam_model():
         frame.set_data_from_image('color', o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb))))
         theirs.update_frame_pose(i, o3c.Tensor(T))
         theirs.integrate(frame, 1000.0, 3.0, 8.0)
-        ours.integrate(depth_mm, K, T, 1000.0, 3.0, 8.0)
+        ours.integrate_image(depth_mm, K, T)
 
     def voxels(grid):
         active = grid.hashmap().active_buf_indices().to(o3c.int64)
@@ -258,7 +258,7 @@ def test_the_colour_free_model_holds_the_tsdf_of_open3ds_dense_slam_model():
         weight = grid.attribute('weight')[active].numpy().reshape(len(keys), -1)[order].astype(np.float64)
         tsdf = grid.attribute('tsdf')[active].numpy().reshape(len(keys), -1)[order]
         return keys[order], weight, np.where(weight > 0, tsdf, 0)
-    (k0, w0, t0), (k1, w1, t1) = voxels(ours.voxel_grid), voxels(theirs.voxel_grid)
+    (k0, w0, t0), (k1, w1, t1) = voxels(ours.grid), voxels(theirs.voxel_grid)
     assert len(k0) > 1000 and np.array_equal(k0, k1)
     assert np.array_equal(w0, w1) and w0.max() >= 5 and np.array_equal(t0, t1)
 

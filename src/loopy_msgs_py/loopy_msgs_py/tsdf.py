@@ -1,5 +1,5 @@
-"""TSDF fusion with Open3D's tensor VoxelBlockGrid, as the loop closer (submap surfaces) and the mapper
-(final mesh) both need it.
+"""TSDF fusion with Open3D's tensor VoxelBlockGrid, as the loop closer (submap surfaces), the mapper
+(final mesh) and the tracker's frame-to-model prior (its ``DepthModel``) all need it.
 
 Depth only: no user reads a colour voxel (registration reads the surface's vertices and normals, the final
 mesh is coloured by the colour decoder afterwards), and colour cost about 40 % of each integration and a
@@ -22,26 +22,32 @@ BLOCK_RESOLUTION = 8     # voxels per block edge
 
 
 class TSDFVolume:
-    """Blocks of 8^3 voxels, not Open3D's usual 16^3: integration visits every voxel of each block the truncation
-    band touches, and 8 cm blocks hold less free space around a 4 cm band (the loop closer's submaps of the bundled
-    bag at 5/512 m: 40 % less time per frame and 35 % less per surface, docs/deviations.md 41)."""
+    """Blocks of 8^3 voxels by default, not Open3D's usual 16^3: integration visits every voxel of each block the
+    truncation band touches, and 8 cm blocks hold less free space around a 4 cm band (the loop closer's submaps of
+    the bundled bag at 5/512 m: 40 % less time per frame and 35 % less per surface, docs/deviations.md 41)."""
 
-    def __init__(self, voxel_size: float, truncation: float, depth_max: float = 6.0, block_count: int = 1000):
+    def __init__(self, voxel_size: float, truncation: float, depth_max: float = 6.0, block_count: int = 1000,
+                 block_resolution: int = BLOCK_RESOLUTION):
         self.voxel_size, self.truncation, self.depth_max = voxel_size, truncation, depth_max
         self.grid = o3d.t.geometry.VoxelBlockGrid(('tsdf', 'weight'), (o3c.float32, o3c.float32), ((1,), (1,)),
-                                                  voxel_size, BLOCK_RESOLUTION, block_count, o3c.Device('CPU:0'))
+                                                  voxel_size, block_resolution, block_count, o3c.Device('CPU:0'))
         self.frames = 0
 
     def integrate(self, depth_m: np.ndarray, intr: Intrinsics, T_wc: np.ndarray) -> None:
         """One depth frame (metres, 0 / non-finite invalid) at camera-to-volume pose T_wc."""
         mm = np.round(np.clip(np.nan_to_num(depth_m, nan=0.0, posinf=0.0, neginf=0.0), 0, 65.535) * 1000)
-        depth = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(mm.astype(np.uint16))))
-        K = o3c.Tensor(intr.K.astype(np.float64))
+        self.integrate_image(o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(mm.astype(np.uint16)))),
+                             o3c.Tensor(intr.K.astype(np.float64)), T_wc)
+
+    def integrate_image(self, depth: o3d.t.geometry.Image, K: o3c.Tensor, T_wc: np.ndarray) -> o3c.Tensor:
+        """A ready uint16 millimetre depth image with its float64 K, at camera-to-volume pose T_wc; returns the
+        blocks it touched (the frame's frustum)."""
         extrinsic = o3c.Tensor(np.linalg.inv(T_wc).astype(np.float64))
         trunc = self.truncation / self.voxel_size
         blocks = self.grid.compute_unique_block_coordinates(depth, K, extrinsic, 1000.0, self.depth_max, trunc)
         self.grid.integrate(blocks, depth, K, extrinsic, 1000.0, self.depth_max, trunc)
         self.frames += 1
+        return blocks
 
     def mesh(self, weight_threshold: float = 1.5) -> o3d.geometry.TriangleMesh:
         """Marching cubes over voxels seen more than ``weight_threshold`` times (every observed voxel when

@@ -18,6 +18,7 @@ import open3d as o3d
 import open3d.core as o3c
 
 from loopy_msgs_py.camera_model import Intrinsics
+from loopy_msgs_py.tsdf import TSDFVolume
 
 MODES = ('constant_velocity', 'odometry', 'previous')
 INITIAL_BLOCKS = 10000      # the model's hash map capacity: it doubles (with its memory) when exceeded
@@ -52,30 +53,26 @@ def constant_velocity(prev: np.ndarray, prev2: np.ndarray | None) -> np.ndarray:
     return prev if prev2 is None else prev @ (np.linalg.inv(prev2) @ prev)
 
 
-class DepthModel:
+class DepthModel(TSDFVolume):
     """Open3D's dense-SLAM model (``t.pipelines.slam.Model``: a TSDF integrated in the last frame's frustum
     blocks and ray cast in them) without its colour voxels: point-to-plane ICP never reads colour, which cost
     a third of the integration (72 -> 43 to 48 ms a QVGA frame at 1 cm) and a third of a voxel's bytes (the
     bundled bag's 6,800 blocks: 110 MB). Open3D integrates depth alone only into float weights (its model
     counts in uint16; the counts are the same integers), so the TSDF and its ray cast are Open3D's model's
-    (docs/deviations.md 45)."""
+    (docs/deviations.md 45): its 16^3 blocks and a truncation of 8 voxels."""
 
-    def __init__(self, voxel: float):
-        self.voxel_grid = o3d.t.geometry.VoxelBlockGrid(('tsdf', 'weight'), (o3c.float32, o3c.float32), (1, 1),
-                                                        voxel, 16, INITIAL_BLOCKS, o3c.Device('CPU:0'))
+    def __init__(self, voxel: float, depth_max: float):
+        super().__init__(voxel, 8 * voxel, depth_max, INITIAL_BLOCKS, block_resolution=16)
         self.frustum = None     # the blocks of the last integrated frame, which the ray cast searches
 
-    def integrate(self, depth, K, pose: np.ndarray, depth_scale: float, depth_max: float, trunc: float) -> None:
-        extrinsic = o3c.Tensor(np.linalg.inv(pose))
-        self.frustum = self.voxel_grid.compute_unique_block_coordinates(depth, K, extrinsic, depth_scale,
-                                                                        depth_max, trunc)
-        self.voxel_grid.integrate(self.frustum, depth, K, extrinsic, depth_scale, depth_max, trunc)
+    def integrate_image(self, depth, K, T_wc: np.ndarray):
+        self.frustum = super().integrate_image(depth, K, T_wc)
+        return self.frustum
 
-    def ray_cast(self, K, pose: np.ndarray, width: int, height: int, depth_scale: float, depth_min: float,
-                 depth_max: float, weight_threshold: float, trunc: float):
+    def ray_cast(self, K, pose: np.ndarray, width: int, height: int, depth_min: float, weight_threshold: float):
         """The model's depth image seen from ``pose`` (camera to model)."""
-        out = self.voxel_grid.ray_cast(self.frustum, K, o3c.Tensor(np.linalg.inv(pose)), width, height, ['depth'],
-                                       depth_scale, depth_min, depth_max, weight_threshold, trunc)
+        out = self.grid.ray_cast(self.frustum, K, o3c.Tensor(np.linalg.inv(pose)), width, height, ['depth'], 1000.0,
+                                 depth_min, self.depth_max, weight_threshold, self.truncation / self.voxel_size)
         return o3d.t.geometry.Image(out['depth'])
 
 
@@ -100,73 +97,68 @@ class ModelAlignment:
         """``model``: an empty one made beforehand (``new_model``), else one is made here."""
         self.K, self.width, self.height = o3c.Tensor(intr.K.astype(np.float64)), intr.width, intr.height
         self.voxel, self.depth_min, self.depth_max, self.max_blocks = voxel, depth_min, depth_max, max_blocks
-        self.model = new_model(voxel) if model is None else model
+        self.model = new_model(voxel, depth_max) if model is None else model
         self.rebuilds = 0
         self.recent: deque = deque(maxlen=self.REBUILD_FRAMES)   # (depth, pose in model) to rebuild from
-        self.last = None            # (depth, colour) images of the newest frame
+        self.last = None            # the newest frame's depth image
+        # point-to-plane ICP reads no colour, but its RGBD images must hold one
         self.no_color = o3d.t.geometry.Image(o3c.Tensor(np.zeros((intr.height, intr.width, 3), np.float32)))
         self.criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in (6, 3, 1)]
-        self.frames = 0
         self.pending = False        # the last frame is integrated at its final pose when the next one comes
         self.anchor: np.ndarray | None = None     # T_model<-world: the inverse of the first pose seen
 
     def _integrate(self, pose_in_model: np.ndarray) -> None:
         """The input frame into the model at this pose. A full model is rebuilt from the newest frames, newest
         first, until it holds half its blocks, so that rebuilds stay rare."""
-        if self.max_blocks and self.model.voxel_grid.hashmap().size() > self.max_blocks:
-            self.model = new_model(self.voxel)
+        if self.max_blocks and self.model.grid.hashmap().size() > self.max_blocks:
+            self.model = new_model(self.voxel, self.depth_max)
             self.rebuilds += 1
-            self.frames = 0
             for depth, pose in reversed(self.recent):
-                if self.model.voxel_grid.hashmap().size() >= self.max_blocks // 2:
+                if self.model.grid.hashmap().size() >= self.max_blocks // 2:
                     break
-                self._integrate_depth(depth, pose)
-        self._integrate_depth(self.last[0], pose_in_model)
+                self.model.integrate_image(depth, self.K, pose)
+        self.model.integrate_image(self.last, self.K, pose_in_model)
         if self.max_blocks:
-            self.recent.append((self.last[0], pose_in_model))
+            self.recent.append((self.last, pose_in_model))
 
-    def _integrate_depth(self, depth, pose: np.ndarray) -> None:
-        self.model.integrate(depth, self.K, pose, 1000.0, self.depth_max, 8.0)
-        self.frames += 1
-
-    def _set_input(self, rgb_u8: np.ndarray, depth_m: np.ndarray) -> None:
+    def _set_input(self, depth_m: np.ndarray) -> None:
         depth_mm = (np.where(np.isfinite(depth_m), depth_m, 0) * 1000).clip(0, 65535).astype(np.uint16)
-        self.last = (o3d.t.geometry.Image(o3c.Tensor(depth_mm)),
-                     o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb_u8))))
+        self.last = o3d.t.geometry.Image(o3c.Tensor(depth_mm))
 
     def resume(self, recent: list[tuple], first_pose: np.ndarray) -> None:
         """After a restart: the model rebuilt from the newest frames (rgb, depth, intrinsics, pose) at their
         tracked poses, as a full model is rebuilt; the newest is pending, as it would be."""
         self.anchor = np.linalg.inv(first_pose)
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-            for i, (rgb, depth, _, T) in enumerate(recent):
-                self._set_input(rgb, depth)
+            for i, (_, depth, _, T) in enumerate(recent):
+                self._set_input(depth)
                 if i < len(recent) - 1:
                     self._integrate(self.anchor @ T)
         self.pending = bool(recent)
 
-    def align(self, rgb_u8: np.ndarray, depth_m: np.ndarray, guess: np.ndarray, prev_pose: np.ndarray | None,
+    def align(self, depth_m: np.ndarray, guess: np.ndarray, prev_pose: np.ndarray | None,
               min_fitness: float) -> np.ndarray | None:
-        """The pose that aligns this frame to the model, from ``guess``; None when ICP fails (or no model)."""
+        """The pose that aligns this frame's depth to the model, from ``guess``; None when ICP fails (or no
+        model)."""
         # Open3D logs buffer reallocations at INFO on stdout (loopy-offline's stdout is its metrics JSON)
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-            return self._align(rgb_u8, depth_m, guess, prev_pose, min_fitness)
+            return self._align(depth_m, guess, prev_pose, min_fitness)
 
-    def _align(self, rgb_u8, depth_m, guess, prev_pose, min_fitness):
+    def _align(self, depth_m, guess, prev_pose, min_fitness):
         if self.anchor is None and prev_pose is not None:
             self.anchor = np.linalg.inv(prev_pose)
         if self.pending and prev_pose is not None:       # the last frame waits for its final pose
             self._integrate(self.anchor @ prev_pose)
-        self._set_input(rgb_u8, depth_m)
+        self._set_input(depth_m)
         self.pending = True
-        if self.frames == 0:
+        if self.model.frames == 0:
             return None
         # as Open3D's model: the ray cast trusts voxels seen in up to 3 frames, ICP starts at the guess
-        model_depth = self.model.ray_cast(self.K, self.anchor @ guess, self.width, self.height, 1000.0,
-                                          self.depth_min, self.depth_max, min(self.frames, 3.0), 8.0)
+        model_depth = self.model.ray_cast(self.K, self.anchor @ guess, self.width, self.height, self.depth_min,
+                                          min(self.model.frames, 3.0))
         try:
             res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
-                o3d.t.geometry.RGBDImage(self.last[1], self.last[0]),
+                o3d.t.geometry.RGBDImage(self.no_color, self.last),
                 o3d.t.geometry.RGBDImage(self.no_color, model_depth), self.K, o3c.Tensor(np.eye(4)), 1000.0,
                 self.depth_max, self.criteria, o3d.t.pipelines.odometry.Method.PointToPlane,
                 o3d.t.pipelines.odometry.OdometryLossParams(0.07))
@@ -178,10 +170,10 @@ class ModelAlignment:
         return guess @ delta
 
 
-def new_model(voxel: float) -> DepthModel:
+def new_model(voxel: float, depth_max: float) -> DepthModel:
     """An empty TSDF model. Making one allocates its whole hash map: 0.35 s on this machine, over 1 s beside
     the mapper, which a live tracker cannot spend on its first frame."""
-    return DepthModel(voxel)
+    return DepthModel(voxel, depth_max)
 
 
 class MotionPrior:
@@ -214,7 +206,7 @@ class MotionPrior:
     def prepare(self) -> None:
         """Make, before the first frame comes, what the first frame (or the first new chain) would wait for."""
         if self.mode == 'odometry' and self.method == 'model' and self._spare is None:
-            self._spare = new_model(self.model_voxel)
+            self._spare = new_model(self.model_voxel, self.model_depth_max)
 
     def _new_alignment(self, intr: Intrinsics) -> ModelAlignment:
         model, self._spare = self._spare, None
@@ -284,7 +276,7 @@ class MotionPrior:
                 return guess
             if self._model is None:
                 self._model = self._new_alignment(intr)
-            aligned = self._model.align(rgb_u8, depth_m, guess, poses[-1] if poses else None, self.min_fitness)
+            aligned = self._model.align(depth_m, guess, poses[-1] if poses else None, self.min_fitness)
             if aligned is None and poses:
                 self.model_failures += 1
             self.measured = self.measured or aligned is not None
@@ -331,10 +323,10 @@ class MotionPrior:
         if self.method != 'model':
             return T
         if keep_model and self._model is not None:
-            aligned = self._model.align(rgb_u8, depth_m, T, None, self.min_fitness)
+            aligned = self._model.align(depth_m, T, None, self.min_fitness)
             return T if aligned is None else aligned
         self._model = self._new_alignment(intr)
         self._model.anchor = np.linalg.inv(T)
-        self._model._set_input(rgb_u8, depth_m)
+        self._model._set_input(depth_m)
         self._model.pending = True
         return T
