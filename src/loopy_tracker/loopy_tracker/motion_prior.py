@@ -62,6 +62,8 @@ class DepthModel(TSDFVolume):
     (docs/deviations.md 45): its 16^3 blocks and a truncation of 8 voxels."""
 
     def __init__(self, voxel: float, depth_max: float):
+        # allocates the whole hash map: 0.35 s on this machine, over 1 s beside the mapper, which a live tracker
+        # cannot spend on its first frame (MotionPrior.prepare makes one beforehand)
         super().__init__(voxel, 8 * voxel, depth_max, INITIAL_BLOCKS, block_resolution=16)
         self.frustum = None     # the blocks of the last integrated frame, which the ray cast searches
 
@@ -94,10 +96,10 @@ class ModelAlignment:
 
     def __init__(self, intr: Intrinsics, voxel: float, depth_max: float, depth_min: float = 0.1,
                  max_blocks: int = 0, model=None):
-        """``model``: an empty one made beforehand (``new_model``), else one is made here."""
+        """``model``: an empty one made beforehand (``MotionPrior.prepare``), else one is made here."""
         self.K, self.width, self.height = o3c.Tensor(intr.K.astype(np.float64)), intr.width, intr.height
         self.voxel, self.depth_min, self.depth_max, self.max_blocks = voxel, depth_min, depth_max, max_blocks
-        self.model = new_model(voxel, depth_max) if model is None else model
+        self.model = DepthModel(voxel, depth_max) if model is None else model
         self.rebuilds = 0
         self.recent: deque = deque(maxlen=self.REBUILD_FRAMES)   # (depth, pose in model) to rebuild from
         self.last = None            # the newest frame's depth image
@@ -111,7 +113,7 @@ class ModelAlignment:
         """The input frame into the model at this pose. A full model is rebuilt from the newest frames, newest
         first, until it holds half its blocks, so that rebuilds stay rare."""
         if self.max_blocks and self.model.grid.hashmap().size() > self.max_blocks:
-            self.model = new_model(self.voxel, self.depth_max)
+            self.model = DepthModel(self.voxel, self.depth_max)
             self.rebuilds += 1
             for depth, pose in reversed(self.recent):
                 if self.model.grid.hashmap().size() >= self.max_blocks // 2:
@@ -170,12 +172,6 @@ class ModelAlignment:
         return guess @ delta
 
 
-def new_model(voxel: float, depth_max: float) -> DepthModel:
-    """An empty TSDF model. Making one allocates its whole hash map: 0.35 s on this machine, over 1 s beside
-    the mapper, which a live tracker cannot spend on its first frame."""
-    return DepthModel(voxel, depth_max)
-
-
 class MotionPrior:
     def __init__(self, mode: str = 'constant_velocity', method: str = 'legacy',
                  iterations: tuple[int, ...] = (20, 10, 5), depth_min: float = 0.1, depth_max: float = 6.0,
@@ -206,7 +202,7 @@ class MotionPrior:
     def prepare(self) -> None:
         """Make, before the first frame comes, what the first frame (or the first new chain) would wait for."""
         if self.mode == 'odometry' and self.method == 'model' and self._spare is None:
-            self._spare = new_model(self.model_voxel, self.model_depth_max)
+            self._spare = DepthModel(self.model_voxel, self.model_depth_max)
 
     def _new_alignment(self, intr: Intrinsics) -> ModelAlignment:
         model, self._spare = self._spare, None
