@@ -125,12 +125,17 @@ def bag_frames():
     return list(frames)[:6], gt[:6]
 
 
-def test_odometry_prior_recovers_frame_to_frame_motion(bag_frames):
+@pytest.mark.parametrize('method', ['legacy', 'tensor'])
+def test_odometry_prior_recovers_frame_to_frame_motion(bag_frames, method):
+    """Either frame-to-frame odometry (the tensor one is the cpu preset's guess for the model) measures each
+    step, with an information matrix for the pose's covariance."""
     frames, gt = bag_frames
-    prior = MotionPrior('odometry')
+    prior = MotionPrior('odometry', method)
     poses = []
-    for f in frames:
+    for k, f in enumerate(frames):
         poses.append(prior.guess(f.rgb, f.depth, f.intrinsics, poses))
+        if k:
+            assert np.all(np.linalg.eigvalsh(prior.information) > 0), k
     for k in range(1, len(frames)):
         rel_est = np.linalg.inv(poses[k - 1]) @ poses[k]
         rel_gt = np.linalg.inv(gt[k - 1]) @ gt[k]

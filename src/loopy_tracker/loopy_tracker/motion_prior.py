@@ -5,7 +5,7 @@ of a centimetre in that guess is not recovered and compounds (measured, docs/dev
 ``odometry`` option starts instead from Open3D's frame-to-frame hybrid (photometric + geometric) RGB-D
 odometry, falling back to constant velocity when odometry fails. Two Open3D implementations are offered:
 ``legacy`` (``pipelines.odometry.compute_rgbd_odometry``) and ``tensor`` (``t.pipelines.odometry``).
-``model`` starts from the legacy guess and aligns the frame to a TSDF of the frames tracked so far
+``model`` starts from either one's guess (``guess``) and aligns the frame to a TSDF of the frames tracked so far
 (point-to-plane ICP against its ray cast, as Open3D's dense SLAM ``t.pipelines.slam.Model`` does): frame-to-model,
 so the guess does not accumulate frame-to-frame drift. bench/bench_motion_prior.py measures them.
 """
@@ -23,6 +23,9 @@ from loopy_msgs_py.tsdf import TSDFVolume
 MODES = ('constant_velocity', 'odometry', 'previous')
 INITIAL_BLOCKS = 10000      # the model's hash map capacity: it doubles (with its memory) when exceeded
 METHODS = ('legacy', 'tensor', 'model')
+# iterations per pyramid level, coarse to fine, of each frame-to-frame odometry (docs/deviations.md 16)
+ITERATIONS = {'legacy': (20, 10, 5), 'tensor': (10, 5, 3)}
+INFORMATION_DEPTH_DIFF = 0.03   # m: the correspondence distance of the tensor odometry's information (legacy's)
 
 
 def legacy_rgbd(rgb_u8: np.ndarray, depth_m: np.ndarray, depth_max: float) -> o3d.geometry.RGBDImage:
@@ -174,24 +177,29 @@ class ModelAlignment:
 
 class MotionPrior:
     def __init__(self, mode: str = 'constant_velocity', method: str = 'legacy',
-                 iterations: tuple[int, ...] = (20, 10, 5), depth_min: float = 0.1, depth_max: float = 6.0,
+                 iterations: tuple[int, ...] | None = None, depth_min: float = 0.1, depth_max: float = 6.0,
                  min_fitness: float = 0.3, model_voxel: float = 0.01, model_depth_max: float = 3.0,
-                 model_max_blocks: int = 0):
+                 model_max_blocks: int = 0, guess: str = 'legacy'):
+        """``guess``: the frame-to-frame odometry (legacy or tensor) the ``model`` method aligns from;
+        ``iterations``: that odometry's per level (default ITERATIONS)."""
         if mode not in MODES:
             raise ValueError(f'tracking init must be one of {MODES}, got {mode!r}')
         if method not in METHODS:
             raise ValueError(f'odometry method must be one of {METHODS}, got {method!r}')
+        if guess not in ITERATIONS:
+            raise ValueError(f"the model's guess must be one of {tuple(ITERATIONS)}, got {guess!r}")
         self.mode, self.method, self.min_fitness = mode, method, min_fitness
+        self.odometry = guess if method == 'model' else method     # the frame-to-frame odometry's implementation
         self.model_voxel, self.model_depth_max, self.model_max_blocks = model_voxel, model_depth_max, model_max_blocks
         self._model: ModelAlignment | None = None
         self._spare = None        # an empty TSDF model made before the first frame (prepare)
         self.model_failures = 0
-        self.iterations = tuple(int(i) for i in iterations)
+        self.iterations = tuple(int(i) for i in (ITERATIONS[self.odometry] if iterations is None else iterations))
         self.depth_min, self.depth_max = depth_min, depth_max
         self._prev_rgbd = None
         self._K = None
         self.odometry_failures = 0
-        self.information = None   # the last legacy odometry's 6x6 information (rotation, translation; prev camera)
+        self.information = None   # the last odometry's 6x6 information (rotation, translation; prev camera)
         self.measured = True      # the last guess came from a measured motion (odometry or the model), not a fallback
         # the solver settings, made once (they are the same for every frame pair)
         self._legacy_option = o3d.pipelines.odometry.OdometryOption(
@@ -214,10 +222,10 @@ class MotionPrior:
         """From a loopy_msgs_py.slam_config.TrackingConfig."""
         return MotionPrior(tc.init, tc.odometry_method, depth_max=tc.odometry_depth_max,
                            model_voxel=tc.model_voxel, model_depth_max=tc.model_depth_max,
-                           model_max_blocks=tc.model_max_blocks)
+                           model_max_blocks=tc.model_max_blocks, guess=tc.model_guess)
 
     def _rgbd(self, rgb_u8: np.ndarray, depth_m: np.ndarray):
-        if self.method != 'tensor':
+        if self.odometry != 'tensor':
             return legacy_rgbd(rgb_u8, depth_m, self.depth_max)
         depth = np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32)
         return o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb_u8))),
@@ -227,7 +235,7 @@ class MotionPrior:
         """T_prev_cur, or None when odometry does not converge to a well-supported motion; ``start``: the motion
         it starts from (default none)."""
         start = np.eye(4) if start is None else start
-        if self.method != 'tensor':
+        if self.odometry != 'tensor':
             res = legacy_odometry(cur, self._prev_rgbd, self._K, start, self._legacy_option, self.min_fitness)
             self.information = None if res is None else res[1]
             return None if res is None else res[0]
@@ -240,10 +248,13 @@ class MotionPrior:
         T = res.transformation.numpy()
         if res.fitness < self.min_fitness or not np.all(np.isfinite(T)):
             return None
+        self.information = o3d.t.pipelines.odometry.compute_odometry_information_matrix(
+            cur.depth, self._prev_rgbd.depth, self._K, res.transformation, INFORMATION_DEPTH_DIFF, 1.0,
+            self.depth_max).numpy()
         return T
 
     def _intrinsic(self, intr: Intrinsics):
-        if self.method != 'tensor':
+        if self.odometry != 'tensor':
             return o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
         return o3c.Tensor(intr.K.astype(np.float64))
 
