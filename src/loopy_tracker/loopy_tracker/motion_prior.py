@@ -25,7 +25,6 @@ INITIAL_BLOCKS = 10000      # the model's hash map capacity: it doubles (with it
 METHODS = ('legacy', 'tensor', 'model')
 # iterations per pyramid level, coarse to fine, of each frame-to-frame odometry (docs/deviations.md 16)
 ITERATIONS = {'legacy': (20, 10, 5), 'tensor': (10, 5, 3)}
-INFORMATION_DEPTH_DIFF = 0.03   # m: the correspondence distance of the tensor odometry's information (legacy's)
 
 
 def legacy_rgbd(rgb_u8: np.ndarray, depth_m: np.ndarray, depth_max: float) -> o3d.geometry.RGBDImage:
@@ -248,9 +247,10 @@ class MotionPrior:
         T = res.transformation.numpy()
         if res.fitness < self.min_fitness or not np.all(np.isfinite(T)):
             return None
+        # at the legacy odometry's correspondence distance, so that both informations count alike
         self.information = o3d.t.pipelines.odometry.compute_odometry_information_matrix(
-            cur.depth, self._prev_rgbd.depth, self._K, res.transformation, INFORMATION_DEPTH_DIFF, 1.0,
-            self.depth_max).numpy()
+            cur.depth, self._prev_rgbd.depth, self._K, res.transformation, self._legacy_option.depth_diff_max,
+            1.0, self.depth_max).numpy()
         return T
 
     def _intrinsic(self, intr: Intrinsics):
