@@ -41,6 +41,15 @@ def ros_env(tmp_path):
 
 
 @pytest.fixture(scope='session')
+def bag_frames():
+    """The bundled bag's first 6 frames and their true poses."""
+    from loopy_msgs_py.bags.bag_io import read_bag_frames, read_ground_truth
+    frames, _ = read_bag_frames(BUNDLED_BAG)
+    _, gt = read_ground_truth(BUNDLED_BAG)
+    return list(frames)[:6], gt[:6]
+
+
+@pytest.fixture(scope='session')
 def small_sequence(tmp_path_factory):
     """The first 24 frames (0.8 s) of a 300-frame loop, 160x120, noisy depth, shared by the session: the bundled
     bag's camera speed. (24 frames of a whole loop moved 30 cm and 15 deg a frame: odometry failed on most,

@@ -4,7 +4,6 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from conftest import BUNDLED_BAG
 from loopy_msgs_py.frames import OPTICAL_IN_BASE
 from loopy_mapper.decoders import Decoders, make_decoders
 from loopy_mapper.frame import prepare_frame
@@ -115,14 +114,6 @@ def test_model_wire_format_round_trips_and_rejects_bad_messages():
         msg_to_cloud_state(cloud_state_to_msg(state, 'submap_3'))
     with pytest.raises(ValueError):
         Decoders(16).load_arrays(tensors)
-
-
-@pytest.fixture(scope='module')
-def bag_frames():
-    from loopy_msgs_py.bags.bag_io import read_bag_frames, read_ground_truth
-    frames, _ = read_bag_frames(BUNDLED_BAG)
-    stamps, gt = read_ground_truth(BUNDLED_BAG)
-    return list(frames)[:6], gt[:6]
 
 
 @pytest.mark.parametrize('method', ['legacy', 'tensor'])

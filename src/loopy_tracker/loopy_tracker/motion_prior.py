@@ -4,7 +4,8 @@ The paper starts each frame from a constant-velocity guess. With the few iterati
 of a centimetre in that guess is not recovered and compounds (measured, docs/deviations.md), so the
 ``odometry`` option starts instead from Open3D's frame-to-frame hybrid (photometric + geometric) RGB-D
 odometry, falling back to constant velocity when odometry fails. Two Open3D implementations are offered:
-``legacy`` (``pipelines.odometry.compute_rgbd_odometry``) and ``tensor`` (``t.pipelines.odometry``).
+``legacy`` (``pipelines.odometry.compute_rgbd_odometry``) and ``tensor`` (``t.pipelines.odometry``'s steps, on
+pyramids made so that it repeats: tensor_odometry).
 ``model`` starts from either one's guess (``guess``) and aligns the frame to a TSDF of the frames tracked so far
 (point-to-plane ICP against its ray cast, as Open3D's dense SLAM ``t.pipelines.slam.Model`` does): frame-to-model,
 so the guess does not accumulate frame-to-frame drift. bench/bench_motion_prior.py measures them.
@@ -19,6 +20,8 @@ import open3d.core as o3c
 
 from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.tsdf import TSDFVolume
+
+from .tensor_odometry import FramePyramid, hybrid_odometry
 
 MODES = ('constant_velocity', 'odometry', 'previous')
 INITIAL_BLOCKS = 10000      # the model's hash map capacity: it doubles (with its memory) when exceeded
@@ -205,6 +208,7 @@ class MotionPrior:
             iteration_number_per_pyramid_level=o3d.utility.IntVector(list(self.iterations)),
             depth_min=depth_min, depth_max=depth_max)
         self._criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in self.iterations]
+        self._loss = o3d.t.pipelines.odometry.OdometryLossParams()
 
     def prepare(self) -> None:
         """Make, before the first frame comes, what the first frame (or the first new chain) would wait for."""
@@ -223,12 +227,11 @@ class MotionPrior:
                            model_voxel=tc.model_voxel, model_depth_max=tc.model_depth_max,
                            model_max_blocks=tc.model_max_blocks, guess=tc.model_guess)
 
-    def _rgbd(self, rgb_u8: np.ndarray, depth_m: np.ndarray):
+    def _rgbd(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics):
         if self.odometry != 'tensor':
             return legacy_rgbd(rgb_u8, depth_m, self.depth_max)
-        depth = np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32)
-        return o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb_u8))),
-                                        o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth))))
+        return FramePyramid(rgb_u8, depth_m, intr.K, len(self.iterations), self.depth_max,
+                            self._loss.depth_outlier_trunc)
 
     def _odometry(self, cur, start: np.ndarray | None = None) -> np.ndarray | None:
         """T_prev_cur, or None when odometry does not converge to a well-supported motion; ``start``: the motion
@@ -239,18 +242,15 @@ class MotionPrior:
             self.information = None if res is None else res[1]
             return None if res is None else res[0]
         try:
-            res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
-                cur, self._prev_rgbd, self._K, o3c.Tensor(start), 1.0, self.depth_max, self._criteria,
-                o3d.t.pipelines.odometry.Method.Hybrid)
+            T, fitness = hybrid_odometry(cur, self._prev_rgbd, start, self._criteria, self._loss)
         except RuntimeError:
             return None
-        T = res.transformation.numpy()
-        if res.fitness < self.min_fitness or not np.all(np.isfinite(T)):
+        if fitness < self.min_fitness or not np.all(np.isfinite(T)):
             return None
         # at the legacy odometry's correspondence distance, so that both informations count alike
         self.information = o3d.t.pipelines.odometry.compute_odometry_information_matrix(
-            cur.depth, self._prev_rgbd.depth, self._K, res.transformation, self._legacy_option.depth_diff_max,
-            1.0, self.depth_max).numpy()
+            cur.depth_image, self._prev_rgbd.depth_image, self._K, o3c.Tensor(T),
+            self._legacy_option.depth_diff_max, 1.0, self.depth_max).numpy()
         return T
 
     def _intrinsic(self, intr: Intrinsics):
@@ -267,7 +267,7 @@ class MotionPrior:
         self.information = None
         self.measured = self.mode != 'odometry'     # without odometry there is nothing to judge the guess by
         if self.mode == 'odometry':
-            cur = self._rgbd(rgb_u8, depth_m)
+            cur = self._rgbd(rgb_u8, depth_m, intr)
             if self._K is None:
                 self._K = self._intrinsic(intr)
             if external is not None and poses:
@@ -305,7 +305,7 @@ class MotionPrior:
             return
         rgb, depth, intr, _ = recent[-1]
         self._K = self._intrinsic(intr)
-        self._prev_rgbd = self._rgbd(rgb, depth)
+        self._prev_rgbd = self._rgbd(rgb, depth, intr)
         if self.method == 'model':
             self._model = self._new_alignment(intr)
             self._model.resume(recent, first_pose)
@@ -326,7 +326,7 @@ class MotionPrior:
             return T
         if self._K is None:
             self._K = self._intrinsic(intr)
-        self._prev_rgbd = self._rgbd(rgb_u8, depth_m)
+        self._prev_rgbd = self._rgbd(rgb_u8, depth_m, intr)
         if self.method != 'model':
             return T
         if keep_model and self._model is not None:
