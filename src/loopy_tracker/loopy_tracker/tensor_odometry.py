@@ -2,7 +2,7 @@
 
 ``t.pipelines.odometry.rgbd_odometry_multi_scale`` builds its intensity pyramid with Intel IPP's Gaussian
 filter, whose float rounding follows the buffers' alignment in memory: two processes given the same frames
-part by up to 1e-4 in a pose's entries, and on an ill-conditioned frame that picks another ICP basin
+part by up to 5e-4 in a pose's entries, and on an ill-conditioned frame that picks another ICP basin
 (docs/deviations.md 47). Its per-level step (``compute_odometry_result_hybrid``) is exact on one thread, so
 this module runs the same coarse-to-fine loop, with the same early stop, on the same pyramids: Open3D's
 grey, then OpenCV's 5x5 Gaussian of sigma 1 and every second pixel (Open3D's PyrDown to 1 ulp) and Sobel,
