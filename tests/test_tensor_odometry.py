@@ -45,7 +45,7 @@ def test_intensity_pyramid_is_open3ds(bag_frames):
 def test_steps_agree_with_open3ds_multi_scale_call(bag_frames):
     """Frame to frame, the bag's steps are 17 to 19 mm: measured, four of five agree with Open3D's own call to
     3 um, and one by 0.21 mm, where one pixel's inlier test differs (their fitness by 2e-4); Open3D's call
-    itself varies by up to 0.14 mm between runs."""
+    itself varies between runs by up to 1.4e-4 in a pose's entries (40 frames)."""
     frames, _ = bag_frames
     K = o3c.Tensor(frames[0].intrinsics.K.astype(np.float64))
     pyr = [FramePyramid(f.rgb, f.depth, f.intrinsics.K, 3, 6.0, PARAMS.depth_outlier_trunc) for f in frames]
