@@ -28,6 +28,9 @@ INITIAL_BLOCKS = 10000      # the model's hash map capacity: it doubles (with it
 METHODS = ('legacy', 'tensor', 'model')
 # iterations per pyramid level, coarse to fine, of each frame-to-frame odometry (docs/deviations.md 16)
 ITERATIONS = {'legacy': (20, 10, 5), 'tensor': (10, 5, 3)}
+# across dropped frames the step is wider: the tensor odometry's coarsest level needs more iterations to reach it
+# (bundled bag, every 5th frame: 0 to 75 ends 10.6 to 15.7 cm off, against 15.7 to 20.1 cm; docs/deviations.md 47)
+ITERATIONS_AFTER_DROPS = {'legacy': (20, 10, 5), 'tensor': (30, 10, 3)}
 
 
 def legacy_rgbd(rgb_u8: np.ndarray, depth_m: np.ndarray, depth_max: float) -> o3d.geometry.RGBDImage:
@@ -183,7 +186,8 @@ class MotionPrior:
                  min_fitness: float = 0.3, model_voxel: float = 0.01, model_depth_max: float = 3.0,
                  model_max_blocks: int = 0, guess: str = 'legacy'):
         """``guess``: the frame-to-frame odometry (legacy or tensor) the ``model`` method aligns from;
-        ``iterations``: that odometry's per level (default ITERATIONS)."""
+        ``iterations``: that odometry's per level, also after dropped frames (default ITERATIONS and
+        ITERATIONS_AFTER_DROPS)."""
         if mode not in MODES:
             raise ValueError(f'tracking init must be one of {MODES}, got {mode!r}')
         if method not in METHODS:
@@ -197,6 +201,7 @@ class MotionPrior:
         self._spare = None        # an empty TSDF model made before the first frame (prepare)
         self.model_failures = 0
         self.iterations = tuple(int(i) for i in (ITERATIONS[self.odometry] if iterations is None else iterations))
+        wide = self.iterations if iterations is not None else ITERATIONS_AFTER_DROPS[self.odometry]
         self.depth_min, self.depth_max = depth_min, depth_max
         self._prev_rgbd = None
         self._K = None
@@ -208,6 +213,7 @@ class MotionPrior:
             iteration_number_per_pyramid_level=o3d.utility.IntVector(list(self.iterations)),
             depth_min=depth_min, depth_max=depth_max)
         self._criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in self.iterations]
+        self._criteria_after_drops = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in wide]
         self._loss = o3d.t.pipelines.odometry.OdometryLossParams()
 
     def prepare(self) -> None:
@@ -233,16 +239,17 @@ class MotionPrior:
         return FramePyramid(rgb_u8, depth_m, intr.K, len(self.iterations), self.depth_max,
                             self._loss.depth_outlier_trunc)
 
-    def _odometry(self, cur, start: np.ndarray | None = None) -> np.ndarray | None:
+    def _odometry(self, cur, start: np.ndarray | None = None, after_drops: bool = False) -> np.ndarray | None:
         """T_prev_cur, or None when odometry does not converge to a well-supported motion; ``start``: the motion
-        it starts from (default none)."""
+        it starts from (default none); ``after_drops``: frames were dropped in between."""
         start = np.eye(4) if start is None else start
         if self.odometry != 'tensor':
             res = legacy_odometry(cur, self._prev_rgbd, self._K, start, self._legacy_option, self.min_fitness)
             self.information = None if res is None else res[1]
             return None if res is None else res[0]
         try:
-            T, fitness = hybrid_odometry(cur, self._prev_rgbd, start, self._criteria, self._loss)
+            T, fitness = hybrid_odometry(cur, self._prev_rgbd, start,
+                                         self._criteria_after_drops if after_drops else self._criteria, self._loss)
         except RuntimeError:
             return None
         if fitness < self.min_fitness or not np.all(np.isfinite(T)):
@@ -259,11 +266,13 @@ class MotionPrior:
         return o3c.Tensor(intr.K.astype(np.float64))
 
     def guess(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, poses: list[np.ndarray],
-              external: np.ndarray | None = None, predicted: np.ndarray | None = None) -> np.ndarray:
+              external: np.ndarray | None = None, predicted: np.ndarray | None = None,
+              after_drops: bool = False) -> np.ndarray:
         """Initial camera-to-world pose of this frame given the poses tracked so far (at least one).
         ``external``: the camera's motion from the previous frame by another source's odometry
         (external_odometry), used in place of the frame-to-frame RGB-D odometry (the model alignment still
-        refines it). ``predicted``: the motion from the previous frame that the odometry starts from."""
+        refines it). ``predicted``: the motion from the previous frame that the odometry starts from;
+        ``after_drops``: frames were dropped since the previous one."""
         self.information = None
         self.measured = self.mode != 'odometry'     # without odometry there is nothing to judge the guess by
         if self.mode == 'odometry':
@@ -273,7 +282,8 @@ class MotionPrior:
             if external is not None and poses:
                 T_rel = external
             else:
-                T_rel = self._odometry(cur, predicted) if self._prev_rgbd is not None and poses else None
+                T_rel = (self._odometry(cur, predicted, after_drops) if self._prev_rgbd is not None and poses
+                         else None)
             if T_rel is None and self._prev_rgbd is not None and poses:
                 self.odometry_failures += 1
             self._prev_rgbd = cur

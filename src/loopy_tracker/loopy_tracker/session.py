@@ -176,7 +176,7 @@ class TrackingSession:
             return self._recover(rgb_u8, depth_m, intr, stamp_ns, t0)
         velocity = after_drops and self.cfg.tracking.velocity_after_drops
         guess = self.prior.guess(rgb_u8, depth_m, intr, self.local_poses, external_motion,
-                                 self._predicted_motion(stamp_ns) if velocity else None)
+                                 self._predicted_motion(stamp_ns) if velocity else None, after_drops)
         self.external_frames += external_motion is not None
         reason = self._loss_reason(depth_m) if k and self.cfg.tracking.relocalization else ''
         if reason:
