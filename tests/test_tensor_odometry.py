@@ -8,6 +8,7 @@ import numpy as np
 import open3d as o3d
 import open3d.core as o3c
 
+from loopy_tracker.motion_prior import MotionPrior
 from loopy_tracker.tensor_odometry import FramePyramid, hybrid_odometry
 
 from conftest import BUNDLED_BAG
@@ -73,3 +74,17 @@ def test_odometry_repeats_to_the_bit_in_another_process():
         assert r.returncode == 0, r.stderr[-2000:]
     assert runs[0].stdout.split() == runs[1].stdout.split()
     assert len(runs[0].stdout.split()) == 7 * 16
+
+
+def test_after_dropped_frames_the_coarse_level_reaches_a_wide_step(bag_frames):
+    """Frames 0 to 5 of the bundled bag (8.6 cm, 5.2 deg; a live tracker that dropped 4), from no motion:
+    10 coarse iterations stop in another basin (measured 10.9 cm off), the 30 run after drops reach it (2 mm)."""
+    frames, gt = bag_frames
+    true = (np.linalg.inv(gt[0]) @ gt[5])[:3, 3]
+    errors = {}
+    for after_drops in (False, True):
+        prior = MotionPrior('odometry', 'tensor')
+        prior.guess(frames[0].rgb, frames[0].depth, frames[0].intrinsics, [])
+        T = prior.guess(frames[5].rgb, frames[5].depth, frames[5].intrinsics, [np.eye(4)], after_drops=after_drops)
+        errors[after_drops] = float(np.linalg.norm(T[:3, 3] - true))
+    assert errors[False] > 0.05 and errors[True] < 0.01, errors
