@@ -118,7 +118,7 @@ def test_model_wire_format_round_trips_and_rejects_bad_messages():
 
 @pytest.mark.parametrize('method', ['legacy', 'tensor'])
 def test_odometry_prior_recovers_frame_to_frame_motion(bag_frames, method):
-    """Either frame-to-frame odometry (the tensor one is the cpu preset's guess for the model) measures each
+    """Either frame-to-frame odometry (the tensor one is the model prior's opt-in guess) measures each
     step, with an information matrix for the pose's covariance."""
     frames, gt = bag_frames
     prior = MotionPrior('odometry', method)

@@ -15,7 +15,6 @@
     tracking_init: odometry
     tracking_mode: odometry
     odometry_method: model
-    model_guess: tensor
     tracking_solver: gauss_newton
     tracking_iters: 3
     lockstep_model_lag: 4

@@ -32,4 +32,3 @@
     # frame 45 of the bundled bag with 40 iterations, and real cameras turn fast)
     tracking_init: odometry
     odometry_method: model
-    model_guess: tensor
