@@ -30,7 +30,7 @@ METHODS = ('legacy', 'tensor', 'model')
 ITERATIONS = {'legacy': (20, 10, 5), 'tensor': (10, 5, 3)}
 # across dropped frames the step is wider: the tensor odometry's coarsest level needs more iterations to reach it
 # (bundled bag, every 5th frame: 0 to 75 ends 10.6 to 15.7 cm off, against 15.7 to 20.1 cm; docs/deviations.md 47)
-ITERATIONS_AFTER_DROPS = {'legacy': (20, 10, 5), 'tensor': (30, 10, 3)}
+TENSOR_ITERATIONS_AFTER_DROPS = (30, 10, 3)       # the legacy odometry keeps ITERATIONS
 
 
 def legacy_rgbd(rgb_u8: np.ndarray, depth_m: np.ndarray, depth_max: float) -> o3d.geometry.RGBDImage:
@@ -186,8 +186,8 @@ class MotionPrior:
                  min_fitness: float = 0.3, model_voxel: float = 0.01, model_depth_max: float = 3.0,
                  model_max_blocks: int = 0, guess: str = 'legacy'):
         """``guess``: the frame-to-frame odometry (legacy or tensor) the ``model`` method aligns from;
-        ``iterations``: that odometry's per level, also after dropped frames (default ITERATIONS and
-        ITERATIONS_AFTER_DROPS)."""
+        ``iterations``: that odometry's per level, also after dropped frames (default ITERATIONS, and
+        TENSOR_ITERATIONS_AFTER_DROPS for the tensor one after drops)."""
         if mode not in MODES:
             raise ValueError(f'tracking init must be one of {MODES}, got {mode!r}')
         if method not in METHODS:
@@ -201,7 +201,7 @@ class MotionPrior:
         self._spare = None        # an empty TSDF model made before the first frame (prepare)
         self.model_failures = 0
         self.iterations = tuple(int(i) for i in (ITERATIONS[self.odometry] if iterations is None else iterations))
-        wide = self.iterations if iterations is not None else ITERATIONS_AFTER_DROPS[self.odometry]
+        wide = TENSOR_ITERATIONS_AFTER_DROPS if iterations is None and self.odometry == 'tensor' else self.iterations
         self.depth_min, self.depth_max = depth_min, depth_max
         self._prev_rgbd = None
         self._K = None
