@@ -88,3 +88,16 @@ def test_after_dropped_frames_the_coarse_level_reaches_a_wide_step(bag_frames):
         T = prior.guess(frames[5].rgb, frames[5].depth, frames[5].intrinsics, [np.eye(4)], after_drops=after_drops)
         errors[after_drops] = float(np.linalg.norm(T[:3, 3] - true))
     assert errors[False] > 0.05 and errors[True] < 0.01, errors
+
+
+def test_after_dropped_frames_the_model_prior_aligns_from_the_tensor_odometry(bag_frames):
+    """The presets' model prior aligns from the legacy odometry, which fails on the wide step 0 to 5 from no
+    motion (measured: the model then ends 2.4 cm off); after drops it aligns from the tensor one (1.1 cm)."""
+    frames, gt = bag_frames
+    true = (np.linalg.inv(gt[0]) @ gt[5])[:3, 3]
+    for after_drops, failures in ((False, 1), (True, 0)):
+        prior = MotionPrior('odometry', 'model', guess='legacy', guess_after_drops='tensor')
+        prior.guess(frames[0].rgb, frames[0].depth, frames[0].intrinsics, [])
+        T = prior.guess(frames[5].rgb, frames[5].depth, frames[5].intrinsics, [np.eye(4)], after_drops=after_drops)
+        assert prior.odometry_failures == failures, after_drops
+    assert np.linalg.norm(T[:3, 3] - true) < 0.015

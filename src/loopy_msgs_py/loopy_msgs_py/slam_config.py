@@ -83,6 +83,9 @@ class TrackingConfig:
     model_guess: str = tunable('legacy', "the frame-to-frame odometry the 'model' prior aligns from: 'legacy' "
                                "(20, 10, 5 iterations) or 'tensor' (10, 5, 3, and 30, 10, 3 after dropped frames; "
                                "half the prior's time)", 'model_guess')
+    model_guess_after_drops: str = tunable('tensor', "the one it aligns from after frames a live tracker dropped "
+                                           "(wide steps, which the tensor odometry's 30 coarse iterations reach "
+                                           "more often)", 'model_guess_after_drops')
     odometry_depth_max: float = tunable(6.0, 'm: depth beyond this is ignored by the odometry',
                                         'odometry_depth_max', lo=0.1, hi=100.0)
     model_voxel: float = tunable(0.01, "m: the 'model' prior's TSDF voxel", lo=0.001, hi=1.0)

@@ -6,7 +6,8 @@ of a centimetre in that guess is not recovered and compounds (measured, docs/dev
 odometry, falling back to constant velocity when odometry fails. Two Open3D implementations are offered:
 ``legacy`` (``pipelines.odometry.compute_rgbd_odometry``) and ``tensor`` (``t.pipelines.odometry``'s steps, on
 pyramids made so that it repeats: tensor_odometry).
-``model`` starts from either one's guess (``guess``) and aligns the frame to a TSDF of the frames tracked so far
+``model`` starts from either one's guess (``guess``; after frames a live tracker dropped, ``guess_after_drops``,
+whose wide steps the tensor odometry reaches more often) and aligns the frame to a TSDF of the frames tracked so far
 (point-to-plane ICP against its ray cast, as Open3D's dense SLAM ``t.pipelines.slam.Model`` does): frame-to-model,
 so the guess does not accumulate frame-to-frame drift. bench/bench_motion_prior.py measures them.
 """
@@ -184,34 +185,46 @@ class MotionPrior:
     def __init__(self, mode: str = 'constant_velocity', method: str = 'legacy',
                  iterations: tuple[int, ...] | None = None, depth_min: float = 0.1, depth_max: float = 6.0,
                  min_fitness: float = 0.3, model_voxel: float = 0.01, model_depth_max: float = 3.0,
-                 model_max_blocks: int = 0, guess: str = 'legacy'):
-        """``guess``: the frame-to-frame odometry (legacy or tensor) the ``model`` method aligns from;
-        ``iterations``: that odometry's per level, also after dropped frames (default ITERATIONS, and
-        TENSOR_ITERATIONS_AFTER_DROPS for the tensor one after drops)."""
+                 model_max_blocks: int = 0, guess: str = 'legacy', guess_after_drops: str | None = None):
+        """``guess``: the frame-to-frame odometry (legacy or tensor) the ``model`` method aligns from, and
+        ``guess_after_drops`` the one after dropped frames (default ``guess``); ``iterations``: the frame-to-frame
+        odometry's per level, also after dropped frames (default ITERATIONS, and TENSOR_ITERATIONS_AFTER_DROPS
+        for the tensor one after drops)."""
         if mode not in MODES:
             raise ValueError(f'tracking init must be one of {MODES}, got {mode!r}')
         if method not in METHODS:
             raise ValueError(f'odometry method must be one of {METHODS}, got {method!r}')
-        if guess not in ITERATIONS:
-            raise ValueError(f"the model's guess must be one of {tuple(ITERATIONS)}, got {guess!r}")
+        guess_after_drops = guess if guess_after_drops is None else guess_after_drops
+        for g in (guess, guess_after_drops):
+            if g not in ITERATIONS:
+                raise ValueError(f"the model's guess must be one of {tuple(ITERATIONS)}, got {g!r}")
         self.mode, self.method, self.min_fitness = mode, method, min_fitness
-        self.odometry = guess if method == 'model' else method     # the frame-to-frame odometry's implementation
+        # the frame-to-frame odometry's implementation, from the previous frame and after dropped frames
+        self.odometry = guess if method == 'model' else method
+        self.odometry_after_drops = guess_after_drops if method == 'model' else method
         self.model_voxel, self.model_depth_max, self.model_max_blocks = model_voxel, model_depth_max, model_max_blocks
         self._model: ModelAlignment | None = None
         self._spare = None        # an empty TSDF model made before the first frame (prepare)
         self.model_failures = 0
         self.iterations = tuple(int(i) for i in (ITERATIONS[self.odometry] if iterations is None else iterations))
-        wide = TENSOR_ITERATIONS_AFTER_DROPS if iterations is None and self.odometry == 'tensor' else self.iterations
+        if iterations is not None and self.odometry_after_drops == self.odometry:
+            wide = self.iterations
+        else:
+            wide = TENSOR_ITERATIONS_AFTER_DROPS if self.odometry_after_drops == 'tensor' else ITERATIONS['legacy']
         self.depth_min, self.depth_max = depth_min, depth_max
-        self._prev_rgbd = None
-        self._K = None
+        self._prev = None         # the previous frame (rgb, depth, intrinsics) ...
+        self._prev_images = {}    # ... and its images for each odometry made so far (the other one lazily)
+        self._K = {}              # the intrinsics for each odometry
+        self._levels = {self.odometry_after_drops: len(wide), self.odometry: len(self.iterations)}
         self.odometry_failures = 0
         self.information = None   # the last odometry's 6x6 information (rotation, translation; prev camera)
         self.measured = True      # the last guess came from a measured motion (odometry or the model), not a fallback
         # the solver settings, made once (they are the same for every frame pair)
-        self._legacy_option = o3d.pipelines.odometry.OdometryOption(
-            iteration_number_per_pyramid_level=o3d.utility.IntVector(list(self.iterations)),
-            depth_min=depth_min, depth_max=depth_max)
+        def legacy(its):
+            return o3d.pipelines.odometry.OdometryOption(
+                iteration_number_per_pyramid_level=o3d.utility.IntVector(list(its)), depth_min=depth_min,
+                depth_max=depth_max)
+        self._legacy_option, self._legacy_option_after_drops = legacy(self.iterations), legacy(wide)
         self._criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in self.iterations]
         self._criteria_after_drops = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in wide]
         self._loss = o3d.t.pipelines.odometry.OdometryLossParams()
@@ -231,39 +244,51 @@ class MotionPrior:
         """From a loopy_msgs_py.slam_config.TrackingConfig."""
         return MotionPrior(tc.init, tc.odometry_method, depth_max=tc.odometry_depth_max,
                            model_voxel=tc.model_voxel, model_depth_max=tc.model_depth_max,
-                           model_max_blocks=tc.model_max_blocks, guess=tc.model_guess)
+                           model_max_blocks=tc.model_max_blocks, guess=tc.model_guess,
+                           guess_after_drops=tc.model_guess_after_drops)
 
-    def _rgbd(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics):
-        if self.odometry != 'tensor':
+    def _images(self, odometry: str, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics):
+        """A frame as ``odometry`` (legacy or tensor) takes it."""
+        if odometry not in self._K:
+            self._K[odometry] = (o3c.Tensor(intr.K.astype(np.float64)) if odometry == 'tensor' else
+                                 o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy,
+                                                                   intr.cx, intr.cy))
+        if odometry != 'tensor':
             return legacy_rgbd(rgb_u8, depth_m, self.depth_max)
-        return FramePyramid(rgb_u8, depth_m, intr.K, len(self.iterations), self.depth_max,
+        return FramePyramid(rgb_u8, depth_m, intr.K, self._levels[odometry], self.depth_max,
                             self._loss.depth_outlier_trunc)
 
-    def _odometry(self, cur, start: np.ndarray | None = None, after_drops: bool = False) -> np.ndarray | None:
-        """T_prev_cur, or None when odometry does not converge to a well-supported motion; ``start``: the motion
-        it starts from (default none); ``after_drops``: frames were dropped in between."""
+    def _set_previous(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, images: dict) -> None:
+        self._prev, self._prev_images = (rgb_u8, depth_m, intr), images
+
+    def _odometry(self, rgb_u8, depth_m, intr, start: np.ndarray | None = None,
+                  after_drops: bool = False) -> tuple[np.ndarray | None, dict]:
+        """(T_prev_cur, or None when odometry does not converge to a well-supported motion; the frame's images
+        it made); ``start``: the motion it starts from (default none); ``after_drops``: frames were dropped in
+        between."""
         start = np.eye(4) if start is None else start
-        if self.odometry != 'tensor':
-            res = legacy_odometry(cur, self._prev_rgbd, self._K, start, self._legacy_option, self.min_fitness)
+        odometry = self.odometry_after_drops if after_drops else self.odometry
+        cur = self._images(odometry, rgb_u8, depth_m, intr)
+        if odometry not in self._prev_images:
+            self._prev_images[odometry] = self._images(odometry, *self._prev)
+        prev, K, made = self._prev_images[odometry], self._K[odometry], {odometry: cur}
+        if odometry != 'tensor':
+            option = self._legacy_option_after_drops if after_drops else self._legacy_option
+            res = legacy_odometry(cur, prev, K, start, option, self.min_fitness)
             self.information = None if res is None else res[1]
-            return None if res is None else res[0]
+            return (None if res is None else res[0]), made
         try:
-            T, fitness = hybrid_odometry(cur, self._prev_rgbd, start,
+            T, fitness = hybrid_odometry(cur, prev, start,
                                          self._criteria_after_drops if after_drops else self._criteria, self._loss)
         except RuntimeError:
-            return None
+            return None, made
         if fitness < self.min_fitness or not np.all(np.isfinite(T)):
-            return None
+            return None, made
         # at the legacy odometry's correspondence distance, so that both informations count alike
         self.information = o3d.t.pipelines.odometry.compute_odometry_information_matrix(
-            cur.depth_image, self._prev_rgbd.depth_image, self._K, o3c.Tensor(T),
+            cur.depth_image, prev.depth_image, K, o3c.Tensor(T),
             self._legacy_option.depth_diff_max, 1.0, self.depth_max).numpy()
-        return T
-
-    def _intrinsic(self, intr: Intrinsics):
-        if self.odometry != 'tensor':
-            return o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
-        return o3c.Tensor(intr.K.astype(np.float64))
+        return T, made
 
     def guess(self, rgb_u8: np.ndarray, depth_m: np.ndarray, intr: Intrinsics, poses: list[np.ndarray],
               external: np.ndarray | None = None, predicted: np.ndarray | None = None,
@@ -276,17 +301,11 @@ class MotionPrior:
         self.information = None
         self.measured = self.mode != 'odometry'     # without odometry there is nothing to judge the guess by
         if self.mode == 'odometry':
-            cur = self._rgbd(rgb_u8, depth_m, intr)
-            if self._K is None:
-                self._K = self._intrinsic(intr)
-            if external is not None and poses:
-                T_rel = external
-            else:
-                T_rel = (self._odometry(cur, predicted, after_drops) if self._prev_rgbd is not None and poses
-                         else None)
-            if T_rel is None and self._prev_rgbd is not None and poses:
-                self.odometry_failures += 1
-            self._prev_rgbd = cur
+            T_rel, made = (external, {}) if external is not None and poses else (None, {})
+            if external is None and self._prev is not None and poses:
+                T_rel, made = self._odometry(rgb_u8, depth_m, intr, predicted, after_drops)
+                self.odometry_failures += T_rel is None
+            self._set_previous(rgb_u8, depth_m, intr, made)
             guess = self._fallback(poses) if T_rel is None else poses[-1] @ T_rel
             self.measured = T_rel is not None
             if self.method != 'model':
@@ -314,8 +333,8 @@ class MotionPrior:
         if self.mode != 'odometry' or not recent:
             return
         rgb, depth, intr, _ = recent[-1]
-        self._K = self._intrinsic(intr)
-        self._prev_rgbd = self._rgbd(rgb, depth, intr)
+        self._K = {}
+        self._set_previous(rgb, depth, intr, {})
         if self.method == 'model':
             self._model = self._new_alignment(intr)
             self._model.resume(recent, first_pose)
@@ -323,7 +342,7 @@ class MotionPrior:
     def lose(self) -> None:
         """Tracking is lost at the last frame: neither it nor the motion to the next one is to be trusted (the
         model does not integrate it)."""
-        self._prev_rgbd = None
+        self._prev = None
         if self._model is not None:
             self._model.pending = False
 
@@ -334,9 +353,7 @@ class MotionPrior:
         The pose the frame keeps is returned."""
         if self.mode != 'odometry':
             return T
-        if self._K is None:
-            self._K = self._intrinsic(intr)
-        self._prev_rgbd = self._rgbd(rgb_u8, depth_m, intr)
+        self._set_previous(rgb_u8, depth_m, intr, {})
         if self.method != 'model':
             return T
         if keep_model and self._model is not None:
