@@ -220,11 +220,11 @@ class MotionPrior:
         self.information = None   # the last odometry's 6x6 information (rotation, translation; prev camera)
         self.measured = True      # the last guess came from a measured motion (odometry or the model), not a fallback
         # the solver settings, made once (they are the same for every frame pair)
-        def legacy(its):
-            return o3d.pipelines.odometry.OdometryOption(
-                iteration_number_per_pyramid_level=o3d.utility.IntVector(list(its)), depth_min=depth_min,
-                depth_max=depth_max)
-        self._legacy_option, self._legacy_option_after_drops = legacy(self.iterations), legacy(wide)
+        # the legacy odometry has one schedule: both guesses legacy share it, else only one of them is legacy
+        self._legacy_option = o3d.pipelines.odometry.OdometryOption(
+            iteration_number_per_pyramid_level=o3d.utility.IntVector(
+                list(self.iterations if self.odometry == 'legacy' else wide)),
+            depth_min=depth_min, depth_max=depth_max)
         self._criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in self.iterations]
         self._criteria_after_drops = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in wide]
         self._loss = o3d.t.pipelines.odometry.OdometryLossParams()
@@ -273,8 +273,7 @@ class MotionPrior:
             self._prev_images[odometry] = self._images(odometry, *self._prev)
         prev, K, made = self._prev_images[odometry], self._K[odometry], {odometry: cur}
         if odometry != 'tensor':
-            option = self._legacy_option_after_drops if after_drops else self._legacy_option
-            res = legacy_odometry(cur, prev, K, start, option, self.min_fitness)
+            res = legacy_odometry(cur, prev, K, start, self._legacy_option, self.min_fitness)
             self.information = None if res is None else res[1]
             return (None if res is None else res[0]), made
         try:
@@ -301,8 +300,10 @@ class MotionPrior:
         self.information = None
         self.measured = self.mode != 'odometry'     # without odometry there is nothing to judge the guess by
         if self.mode == 'odometry':
-            T_rel, made = (external, {}) if external is not None and poses else (None, {})
-            if external is None and self._prev is not None and poses:
+            T_rel, made = None, {}
+            if external is not None and poses:
+                T_rel = external
+            elif self._prev is not None and poses:
                 T_rel, made = self._odometry(rgb_u8, depth_m, intr, predicted, after_drops)
                 self.odometry_failures += T_rel is None
             self._set_previous(rgb_u8, depth_m, intr, made)
