@@ -1,5 +1,6 @@
 """The tracker node against bad input and camera-driver formats on real DDS: clear errors in its log,
 nothing lost, it keeps going."""
+import json
 import time
 
 import cv2
@@ -95,6 +96,9 @@ def test_tracker_logs_bad_frames_and_tracks_the_good_ones(tmp_path, ros_env, sma
     assert log.count('input frame rejected') == 3, log
     assert 'no camera_info' in log and 'not newer than the last frame' in log
     assert len(read_tum_trajectory(tmp_path / 'tracker' / 'trajectory.txt')[0]) == 4
+    # frame 3 comes after two frames lost to their content, a wider step; the repeat (5) loses none before 6
+    stats = json.loads((tmp_path / 'tracker' / 'tracking_stats.json').read_text())
+    assert stats['frames_after_gaps'] == 1, stats
 
 
 def test_tracker_takes_camera_driver_encodings(tmp_path, ros_env, small_bag, rclpy_node):  # noqa: F811

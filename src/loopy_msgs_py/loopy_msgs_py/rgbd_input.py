@@ -36,6 +36,9 @@ TRANSPORTS = {'raw': (Image, '', ''),
               'compressed': (CompressedImage, topics.COMPRESSED_SUFFIX['color'], topics.COMPRESSED_SUFFIX['depth'])}
 REJECT_REASONS = ('decode', 'encoding', 'size_mismatch', 'camera_info_size', 'stamp_not_newer', 'no_valid_depth',
                   'camera_info_invalid', 'held_too_long')
+# a frame rejected for one of these was a camera frame lost (the camera moved on meanwhile); a stamp that is not
+# newer is a repeat or a late frame, and a camera_info is no frame
+FRAME_LOSS_REASONS = frozenset(REJECT_REASONS) - {'stamp_not_newer', 'camera_info_invalid'}
 LOG_EVERY_S = 10.0
 
 
@@ -96,6 +99,12 @@ class RGBDInput:
     @property
     def rejected(self) -> int:
         return sum(self.rejected_by.values())
+
+    @property
+    def missed(self) -> int:
+        """Camera frames never delivered: not received, unpaired, or rejected for what they held."""
+        lost = sum(n for reason, n in self.rejected_by.items() if reason in FRAME_LOSS_REASONS)
+        return self.not_received + self.unpaired + lost
 
     def _reject(self, reason: str, why: str, stamp: int | None = None) -> None:
         """Count a rejected frame under ``reason`` and log why: in full the first time, then at most every

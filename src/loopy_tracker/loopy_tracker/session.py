@@ -118,6 +118,7 @@ class TrackingSession:
         self.corrections: dict[int, np.ndarray] = {}     # T_map<-submap from the loop closer
         self.schedule = MappingSchedule(cfg.mapping.every, cfg.mapping.keyframe_every)
         self.external_frames = 0        # frames whose prior motion came from another odometry source
+        self.frames_after_gaps = 0      # frames tracked across dropped or undelivered ones (a wider step)
         tc = cfg.tracking
         self.keyframes = KeyframeDatabase(tc.reloc_min_inliers, tc.odometry_depth_max, self.prior.depth_min)
         self.loss: Loss | None = None
@@ -178,6 +179,7 @@ class TrackingSession:
         guess = self.prior.guess(rgb_u8, depth_m, intr, self.local_poses, external_motion,
                                  self._predicted_motion(stamp_ns) if velocity else None, after_drops)
         self.external_frames += external_motion is not None
+        self.frames_after_gaps += bool(after_drops and k)
         reason = self._loss_reason(depth_m) if k and self.cfg.tracking.relocalization else ''
         if reason:
             self.prior.lose()
@@ -336,7 +338,8 @@ class TrackingSession:
                 'track_s_mean': float(np.mean([f.track_s for f in fr])) if fr else 0.0,
                 'odometry_method': self.cfg.tracking.odometry_method,
                 'odometry_failures': self.prior.odometry_failures, 'model_failures': self.prior.model_failures,
-                'external_odometry_frames': self.external_frames, 'frames_lost': self.frames_lost,
+                'external_odometry_frames': self.external_frames, 'frames_after_gaps': self.frames_after_gaps,
+                'frames_lost': self.frames_lost,
                 'relocalizations': len(self.relocalized_after),
                 'frames_to_relocalize': list(self.relocalized_after), 'submap_chains': self.chains,
                 'place_links': sum(f.link is not None for f in self.frames)}

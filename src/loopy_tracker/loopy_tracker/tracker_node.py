@@ -102,7 +102,7 @@ class TrackerNode(Node):
         self.queue: deque = deque()
         self.dropped = 0
         self.dropped_since_tracked = False
-        self.missed_at_track = 0      # frames the input never delivered (not received, unpaired), at the last track
+        self.missed_at_track = 0      # frames the input never delivered (RGBDInput.missed), at the last track
         self.pending_cloud: dict[int, tuple[str, dict]] = {}
         self.pending_decoders: dict[int, dict] = {}
         self.models: dict = {}               # stamp -> Model, the newest few (lockstep picks one exactly)
@@ -445,8 +445,8 @@ class TrackerNode(Node):
                                           throttle_duration_sec=10.0)
         was_lost = self.session.loss is not None
         # a frame dropped here or one the input never delivered (a busy node's best-effort queue overwritten:
-        # half the frames live at --rate 0.5) is a wider step alike
-        missed = self.input.not_received + self.input.unpaired
+        # half the frames live at --rate 0.5; a corrupt or blank frame) is a wider step alike
+        missed = self.input.missed
         f = self.session.track(rgb, depth, intr, stamp_ns, motion,
                                self.dropped_since_tracked or missed > self.missed_at_track)
         self.dropped_since_tracked, self.missed_at_track = False, missed
