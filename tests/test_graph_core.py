@@ -171,6 +171,21 @@ def test_model_alignment_pulls_a_wrong_guess_onto_the_tsdf():
     assert align.align(np.zeros_like(depths[-1]), gt[-1], T, min_fitness=0.3) is None
 
 
+def test_depth_reaches_the_prior_and_the_tsdfs_rounded_to_the_millimetre():
+    """Open3D takes depth as uint16 millimetres; truncating put fr1/rpy's depth 0.5 mm short on average (39 %
+    of its pixels a millimetre short), a bias of the kind that shrinks a trajectory."""
+    from loopy_msgs_py.tsdf import depth_mm
+    from loopy_tracker.motion_prior import ModelAlignment
+    depth = np.full((INTR.height, INTR.width), 1.2347, np.float32)
+    depth[0, :4] = [np.nan, np.inf, -1.0, 0.0]
+    align = ModelAlignment(INTR, voxel=0.01, depth_max=3.0)
+    align._set_input(depth)
+    mm = align.last.as_tensor().numpy()[..., 0]
+    assert mm[1:].min() == mm[1:].max() == 1235
+    assert list(mm[0, :4]) == [0, 0, 0, 0]
+    assert np.array_equal(depth_mm(depth), mm) and depth_mm(np.float32([70.0]))[0] == 65535
+
+
 def test_a_prepared_prior_tracks_its_first_frames_in_the_model_it_made_beforehand():
     """A live tracker's first frame must not wait for a TSDF hash map to be allocated (0.35 s here, over 1 s
     beside the mapper: the bundled bag's camera moved 40 frames meanwhile and tracking was lost): ``prepare``

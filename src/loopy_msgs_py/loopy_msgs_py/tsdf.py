@@ -18,6 +18,13 @@ import open3d.core as o3c
 from .camera_model import Intrinsics
 
 
+def depth_mm(depth_m: np.ndarray) -> np.ndarray:
+    """Metres (0 / non-finite invalid) -> uint16 millimetres (0 invalid), rounded: truncating would put every
+    depth up to 1 mm short (0.5 mm on average)."""
+    d = np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    return np.ascontiguousarray(np.rint(np.clip(d, 0, 65.535) * 1000).astype(np.uint16))
+
+
 BLOCK_RESOLUTION = 8     # voxels per block edge
 
 
@@ -35,8 +42,7 @@ class TSDFVolume:
 
     def integrate(self, depth_m: np.ndarray, intr: Intrinsics, T_wc: np.ndarray) -> None:
         """One depth frame (metres, 0 / non-finite invalid) at camera-to-volume pose T_wc."""
-        mm = np.round(np.clip(np.nan_to_num(depth_m, nan=0.0, posinf=0.0, neginf=0.0), 0, 65.535) * 1000)
-        self.integrate_image(o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(mm.astype(np.uint16)))),
+        self.integrate_image(o3d.t.geometry.Image(o3c.Tensor(depth_mm(depth_m))),
                              o3c.Tensor(intr.K.astype(np.float64)), T_wc)
 
     def integrate_image(self, depth: o3d.t.geometry.Image, K: o3c.Tensor, T_wc: np.ndarray) -> o3c.Tensor:

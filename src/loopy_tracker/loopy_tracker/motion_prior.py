@@ -20,7 +20,7 @@ import open3d as o3d
 import open3d.core as o3c
 
 from loopy_msgs_py.camera_model import Intrinsics
-from loopy_msgs_py.tsdf import TSDFVolume
+from loopy_msgs_py.tsdf import TSDFVolume, depth_mm
 
 from .tensor_odometry import FramePyramid, hybrid_odometry
 
@@ -133,8 +133,7 @@ class ModelAlignment:
             self.recent.append((self.last, pose_in_model))
 
     def _set_input(self, depth_m: np.ndarray) -> None:
-        depth_mm = (np.where(np.isfinite(depth_m), depth_m, 0) * 1000).clip(0, 65535).astype(np.uint16)
-        self.last = o3d.t.geometry.Image(o3c.Tensor(depth_mm))
+        self.last = o3d.t.geometry.Image(o3c.Tensor(depth_mm(depth_m)))
 
     def resume(self, recent: list[tuple], first_pose: np.ndarray) -> None:
         """After a restart: the model rebuilt from the newest frames (rgb, depth, intrinsics, pose) at their

@@ -23,7 +23,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from loopy_mapper.frame import prepare_frame
@@ -34,6 +33,7 @@ from loopy_msgs_py.corrections import dense_corrections
 from loopy_msgs_py.evaluation.run_score import finalize_metrics, score_run
 from loopy_msgs_py.output_files import write_image
 from loopy_msgs_py.slam_config import load_preset
+from loopy_msgs_py.tsdf import depth_mm
 
 from .session import TrackingSession
 
@@ -159,7 +159,7 @@ def write_submap_renders(renders: Path, kept: dict, mapper: MappingSession, cfg)
         pf = prepare_frame(f.rgb, f.depth, f.intrinsics, cfg.points, cfg.device)
         depth, color, _ = render_frame(mapper.submaps.submaps[sid].cloud, mapper.decoders, pf, T, cfg.render)
         write_image(renders / f'{k:05d}_color.png', color[..., ::-1])
-        write_image(renders / f'{k:05d}_depth.png', np.clip(depth * 1000, 0, 65535).astype(np.uint16))
+        write_image(renders / f'{k:05d}_depth.png', depth_mm(depth))
         write_image(renders / f'{k:05d}_input.png', f.rgb[..., ::-1])
 
 

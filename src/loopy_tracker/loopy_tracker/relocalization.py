@@ -22,6 +22,7 @@ import open3d as o3d
 
 from loopy_msgs_py.camera_model import Intrinsics
 from loopy_msgs_py.rotation import rotation_angle_deg
+from loopy_msgs_py.tsdf import depth_mm
 
 from .motion_prior import legacy_odometry, legacy_rgbd
 
@@ -94,8 +95,7 @@ class KeyframeDatabase:
             return
         uv, z = uv[ok], z[ok]
         pts = np.stack([(uv[:, 0] - intr.cx) / intr.fx * z, (uv[:, 1] - intr.cy) / intr.fy * z, z], 1)
-        mm = np.clip(np.round(np.where(np.isfinite(depth_m), depth_m, 0) * 1000), 0, 65535).astype(np.uint16)
-        self.keyframes.append(Keyframe(index, chain, desc[ok], pts, grey, mm))
+        self.keyframes.append(Keyframe(index, chain, desc[ok], pts, grey, depth_mm(depth_m)))
         if len(self.keyframes) > MAX_KEYFRAMES:
             self.keyframes = self.keyframes[::2]
 
