@@ -156,9 +156,10 @@ def test_graph_recovers_from_a_covered_or_kidnapped_camera(tmp_path):
     where it started: relocalized against the first frames), and 2 s cut out a third in (it reappears where
     nothing was mapped: a new chain). No node fails, every frame is tracked, rejected or counted lost, the loss
     is logged once per loss. Issue 13 asks for the frames after the fault within 2 cm ATE of the clean run's,
-    which this test prints but does not assert: measured with place links, kidnap 4.63 against 2.89 cm (met
-    here; bench/bench_relocalization.py offline: 5.28 against 2.77), covered 9.89 against 1.15 cm (the drift
-    of the frames before the cover stays: nothing measured the 60 frames that would have closed it)."""
+    which this test prints but does not assert: measured with place links, kidnap 4.63 and 5.33 against 2.89
+    and 2.90 cm in two runs (bench/bench_relocalization.py offline: 5.28 against 2.77), covered 9.89 and 8.71
+    against 1.15 and 0.98 cm (the drift of the frames before the cover stays: nothing measured the 60 frames
+    that would have closed it)."""
     bags = tmp_path / 'bags'
     run_exe('loopy-bag', 'faults', str(BUNDLED_BAG), str(bags), '--only', 'clean', 'covered', 'kidnap', timeout=600)
     stamps = [round(s * 1e9) for s in read_ground_truth(bags / 'clean')[0]]
