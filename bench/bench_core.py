@@ -27,7 +27,7 @@ from loopy_tracker.tracking import FrameTracker
 
 def per_iteration(frames, preset: str, n_iters: int = 10) -> tuple[float, float, float]:
     cfg = load_preset(preset)
-    dec = make_decoders()
+    dec = make_decoders(cfg.points.feature_dim, cfg.seed, color_hidden=cfg.points.color_hidden)   # as MappingSession
     m = Mapper(cfg, dec)
     f0 = prepare_frame(frames[0].rgb, frames[0].depth, frames[0].intrinsics, cfg.points)
     m.map(f0, np.eye(4), 0, iters=1, is_keyframe=True)

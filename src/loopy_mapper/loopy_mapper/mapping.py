@@ -205,10 +205,12 @@ class Mapper:
         decoder_groups = [] if fixed_decoders else [
             {'params': dec.mlp_parameters('color'), 'lr': mc.lr_color_decoder},
             {'params': [dec.geometry.pe.B, dec.color.pe.B], 'lr': mc.lr_pe}]
+        # fused: one kernel for all parameters, the same update (docs/deviations.md 48)
         geo_opt = torch.optim.Adam([{'params': [f_geo], 'lr': mc.lr_geo_feat}] +
-                                   ([] if fixed_decoders else [{'params': [dec.geometry.pe.B], 'lr': mc.lr_pe}]))
+                                   ([] if fixed_decoders else [{'params': [dec.geometry.pe.B], 'lr': mc.lr_pe}]),
+                                   fused=True)
         col_opt = torch.optim.Adam([{'params': [f_geo], 'lr': mc.lr_geo_feat},
-                                    {'params': [f_col], 'lr': mc.lr_col_feat}] + decoder_groups)
+                                    {'params': [f_col], 'lr': mc.lr_col_feat}] + decoder_groups, fused=True)
         n_geo = int(round(iters * mc.geometry_fraction))
         loss_val = float('nan')
         for it in range(iters):
