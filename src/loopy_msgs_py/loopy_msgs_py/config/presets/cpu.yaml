@@ -29,7 +29,7 @@
     color_hidden: 32
     submap_translation_m: 0.3
     submap_rotation_deg: 20.0
-    bow_top_k: 2
+    bow_top_k: 1
     icp_voxel_m: 0.02
     min_submap_gap: 2
     prefilter: false
