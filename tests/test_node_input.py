@@ -263,7 +263,7 @@ def test_tracker_parameters_are_described_read_only_or_live(tmp_path, ros_env, r
     declared = wait(client.list_parameters([], 10)).result.names
     assert set(cfg.names()) <= set(declared), sorted(set(cfg.names()) - set(declared))
     got = wait(client.get_parameters(['bow_top_k', 'tracking.huber_delta'])).values
-    assert (got[0].integer_value, got[1].double_value) == (2, 3.0)        # the preset's, and the default
+    assert (got[0].integer_value, got[1].double_value) == (1, 3.0)        # the preset's, and the default
     results = wait(client.set_parameters([Parameter('lockstep', value=False), Parameter('publish_tf', value=False),
                                           Parameter('odom_max_gap_s', value=50.0)])).results
     assert not results[0].successful and 'read-only' in results[0].reason

@@ -57,7 +57,7 @@ def test_one_configuration_tree_describes_every_key():
         value, doc, lo_hi = cfg.spec(name)
         assert doc, name
         assert lo_hi is None or lo_hi[0] <= value <= lo_hi[1], name
-    assert cfg.loop.top_k == 2 and cfg.submaps.translation_m == 0.3 and cfg.tracking.lockstep_model_lag == 4
+    assert cfg.loop.top_k == 1 and cfg.submaps.translation_m == 0.3 and cfg.tracking.lockstep_model_lag == 4
     with pytest.raises(ValueError, match='outside'):
         SlamConfig().apply({'submap_rotation_deg': 270})
 
