@@ -159,7 +159,8 @@ def test_graph_recovers_from_a_covered_or_kidnapped_camera(tmp_path):
     which this test prints but does not assert: measured with place links, kidnap 4.63 and 5.33 against 2.89
     and 2.90 cm in two runs (bench/bench_relocalization.py offline: 5.28 against 2.77), covered 9.89 and 8.71
     against 1.15 and 0.98 cm (the drift of the frames before the cover stays: nothing measured the 60 frames
-    that would have closed it)."""
+    that would have closed it); with the cpu preset's top BoW candidate (docs/deviations.md 25), one run:
+    kidnap 5.70 against 2.91, covered 9.82 against 0.99 cm."""
     bags = tmp_path / 'bags'
     run_exe('loopy-bag', 'faults', str(BUNDLED_BAG), str(bags), '--only', 'clean', 'covered', 'kidnap', timeout=600)
     stamps = [round(s * 1e9) for s in read_ground_truth(bags / 'clean')[0]]
