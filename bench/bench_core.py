@@ -15,7 +15,7 @@ import numpy as np
 import open3d as o3d
 import torch
 
-from loopy_mapper.decoders import make_decoders
+from loopy_mapper.decoders import decoders_for
 from loopy_mapper.frame import prepare_frame
 from loopy_mapper.mapping import Mapper
 from loopy_msgs_py.bags.bag_io import read_bag_frames, read_ground_truth
@@ -27,7 +27,7 @@ from loopy_tracker.tracking import FrameTracker
 
 def per_iteration(frames, preset: str, n_iters: int = 10) -> tuple[float, float, float]:
     cfg = load_preset(preset)
-    dec = make_decoders(cfg.points.feature_dim, cfg.seed, color_hidden=cfg.points.color_hidden)   # as MappingSession
+    dec = decoders_for(cfg)
     m = Mapper(cfg, dec)
     f0 = prepare_frame(frames[0].rgb, frames[0].depth, frames[0].intrinsics, cfg.points)
     m.map(f0, np.eye(4), 0, iters=1, is_keyframe=True)

@@ -4,7 +4,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from loopy_mapper.decoders import Decoders, make_decoders
+from loopy_mapper.decoders import Decoders, decoders_for, make_decoders
 from loopy_mapper.frame import prepare_frame, r_add_from_gradient, sample_pixels
 from loopy_mapper.mapping import Mapper, world_rays
 from loopy_mapper.neural_point_cloud import NeuralPointCloud, weighted_rows
@@ -219,7 +219,7 @@ def test_rendered_depth_of_a_mapped_wall_is_unbiased(tilt_deg):
         rays = intr.pixel_rays(np.float64).reshape(-1, 3) @ T[:3, :3].T
         return ((2.0 - n @ T[:3, 3]) / (rays @ n)).reshape(intr.height, intr.width).astype(np.float32)
 
-    dec = make_decoders(cfg.points.feature_dim, 0, 'cpu', color_hidden=cfg.points.color_hidden)
+    dec = decoders_for(cfg)
     mapper = Mapper(cfg, dec)
     for k, T in enumerate([pose(), pose((-0.05, 0.02, 0))]):
         depth = kinect_depth_noise(wall_depth(T), np.ones((intr.height, intr.width)), rng)
@@ -265,7 +265,7 @@ def test_surface_depth_follows_the_camera_and_its_loss_moves_it_onto_the_wall():
         cfg = load_preset('cpu', {'mapping_surface_weight': surface_weight})
         rng = np.random.default_rng(0)
         rgb = (rng.uniform(0, 1, (30, 40, 3)) * 255).astype(np.uint8).repeat(4, 0).repeat(4, 1)
-        dec = make_decoders(cfg.points.feature_dim, 0, 'cpu', color_hidden=cfg.points.color_hidden)
+        dec = decoders_for(cfg)
         mapper = Mapper(cfg, dec)
         for k, T in enumerate([pose(), pose((-0.05, 0.02, 0))]):
             depth = kinect_depth_noise(wall_depth(T), np.ones((intr.height, intr.width)), rng)

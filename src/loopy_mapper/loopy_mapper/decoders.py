@@ -122,3 +122,8 @@ def make_decoders(feature_dim: int = 32, seed: int = 0, device: str = 'cpu', pre
         dec.load(PRETRAINED_GEOMETRY, only='geometry')
     dec.freeze_geometry()
     return dec.to(device)
+
+
+def decoders_for(cfg) -> Decoders:
+    """The decoders a SlamConfig asks for (feature size, colour width, seed, device), as a session maps with."""
+    return make_decoders(cfg.points.feature_dim, cfg.seed, cfg.device, color_hidden=cfg.points.color_hidden)

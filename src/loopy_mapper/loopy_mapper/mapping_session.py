@@ -21,7 +21,7 @@ from loopy_msgs_py.output_files import write_bytes, write_image, write_point_clo
 from loopy_msgs_py.slam_config import SlamConfig
 
 from .checkpoint import submap_arrays
-from .decoders import make_decoders
+from .decoders import decoders_for
 from .frame import prepare_frame
 from .finalize import StoredFrame, color_vertices, fuse_submaps, image_quality, mesh_from_depth, refine, render_views
 from .mapping import preload_optimizer_runtime
@@ -35,8 +35,7 @@ class MappingSession:
         self.cfg = cfg
         preload_optimizer_runtime()
         torch.manual_seed(cfg.seed)
-        self.decoders = make_decoders(cfg.points.feature_dim, cfg.seed, cfg.device,
-                                      color_hidden=cfg.points.color_hidden)
+        self.decoders = decoders_for(cfg)
         self.submaps = SubmapSet(cfg, self.decoders)
         self.frames = 0
         self.mapped = 0
