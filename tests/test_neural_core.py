@@ -102,8 +102,9 @@ def test_tracking_converges_from_perturbed_start(scene, mapped):
         'adam', 100, 5000, 'gradient'
     t_err, r_err = pose_error(T_true, FrameTracker(cfg).track(m.cloud, m.decoders, f, T0).T_wc)
     print(f'Adam: {t_err * 1000:.2f} mm, {r_err:.3f} deg')
-    # 5000 pixels as the paper's TUM / ScanNet presets: over mapping seeds 0-2 this ends 0.7 to 2.2 mm off
-    # (1500 pixels: 1.4 to 7.7 mm, the lowest-loss pose of a small sample scatters)
+    # 5000 pixels as the paper's TUM / ScanNet presets: over mapping seeds 0-2 this ended 0.7 to 2.2 mm off
+    # (1500 pixels: 1.4 to 7.7 mm, the lowest-loss pose of a small sample scatters); measured again on
+    # float32 maps 2.2, 2.8 and 3.6 mm, on the cpu preset's bfloat16 maps 3.4, 2.6 and 5.1 (docs/deviations.md 50)
     assert t_err < 0.005 and r_err < 0.5, (t_err, r_err)
 
 
@@ -113,7 +114,9 @@ def test_levenberg_marquardt_closes_most_of_a_perturbed_start_in_ten_iterations(
     AVX-512 machine maps it, 5.72 mm / 0.046 deg as the same machine maps it with torch's AVX2 kernels and
     2.58 mm with its unvectorised ones (untapered: 18.5 and 18.2 mm, over the 1 cm bound); the 5 mm / 0.5 deg
     that Adam meets in 100 iterations (issue 10's target for it) is not met on the second, so this guards the
-    1 cm it reaches on all three (docs/deviations.md 18)."""
+    1 cm it reaches on all three (docs/deviations.md 18). On the cpu preset's bfloat16 maps: 7.49 mm / 0.061
+    deg; over mapping seeds 0-2, 7.5, 1.4 and 26 mm (float32: 4.4, 4.0 and 17.5 mm), so the 1 cm holds only
+    for some maps in either precision (docs/deviations.md 50)."""
     cfg, m = mapped
     f, T0, T_true = perturbed_start(scene, cfg)
     cfg.tracking.solver, cfg.tracking.iters, cfg.tracking.pixels, cfg.tracking.pixel_sampling = \
@@ -198,18 +201,20 @@ def test_decoders_round_trip_as_typed_arrays(tmp_path):
     assert (tmp_path / 'd.safetensors').read_bytes()[8:9] == b'{'     # a JSON header, not a pickle
 
 
-@pytest.mark.parametrize('tilt_deg', [0.0, 30.0])
-def test_rendered_depth_of_a_mapped_wall_is_unbiased(tilt_deg):
+@pytest.mark.parametrize('tilt_deg, precision', [(0.0, 'float32'), (30.0, 'float32'), (30.0, 'bfloat16')])
+def test_rendered_depth_of_a_mapped_wall_is_unbiased(tilt_deg, precision):
     """A scale bias would show here first (issue 10): a textured wall with Kinect-like noise, mapped from two
     views at their true poses and rendered from a third, renders its true depth to 1 mm in the median
     (measured +0.01 mm facing the camera and -0.46 mm tilted 30 deg; -0.19 and -1.56 mm before the
-    composite was normalised, docs/deviations.md 29)."""
+    composite was normalised, docs/deviations.md 29). Mapped with bfloat16 matmuls (docs/deviations.md 50)
+    too."""
     from loopy_mapper.rendering import render_frame
     from loopy_msgs_py.camera_model import Intrinsics
     from loopy_msgs_py.synthetic.noise import kinect_depth_noise
     from test_graph_core import pose
     torch.manual_seed(0)
     cfg = load_preset('cpu')
+    cfg.mapping.precision = precision
     intr = Intrinsics(160, 120, 138.5, 138.5, 79.5, 59.5)
     rng = np.random.default_rng(0)
     rgb = (rng.uniform(0, 1, (30, 40, 3)) * 255).astype(np.uint8).repeat(4, 0).repeat(4, 1)
@@ -232,6 +237,31 @@ def test_rendered_depth_of_a_mapped_wall_is_unbiased(tilt_deg):
     residual = (depth - truth)[valid]
     assert valid.mean() > 0.95
     assert abs(np.median(residual)) < 1e-3, np.median(residual)
+
+
+def test_bfloat16_matmuls_decode_and_differentiate_as_float32_does():
+    """Under ``computing_in(bfloat16)`` the decoders return float32 for any row count (padded inside to
+    ROW_BUCKET rows), within bfloat16's rounding of the float32 result, and their feature gradients point
+    the same way."""
+    from loopy_mapper.decoders import ROW_BUCKET, mapping_dtype
+    assert mapping_dtype('float32', 'cpu') is None and mapping_dtype('bfloat16', 'cpu') is torch.bfloat16
+    with pytest.raises(ValueError):
+        mapping_dtype('half', 'cpu')
+    dec = make_decoders(color_hidden=32)
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(ROW_BUCKET + 37, 3, generator=g) * 4 - 2        # a room's coordinates, m
+    f = (torch.randn(len(x), 32, generator=g) * 0.1).requires_grad_(True)
+    outs = []
+    for dtype in (None, torch.bfloat16):
+        with dec.computing_in(dtype):
+            logit, rgb = dec.occupancy_logit(x, f), dec.rgb(x, f)
+        grad, = torch.autograd.grad(logit.sum() + rgb.sum(), f)
+        outs.append((logit, rgb, grad))
+    (l32, c32, g32), (l16, c16, g16) = outs
+    assert l16.dtype == c16.dtype == torch.float32 and l16.shape == l32.shape and c16.shape == c32.shape
+    assert (l16 - l32).abs().max() < 0.02 * l32.abs().max() and (c16 - c32).abs().max() < 0.02
+    assert torch.nn.functional.cosine_similarity(g16.reshape(-1), g32.reshape(-1), dim=0) > 0.99
+    assert dec.geometry.compute_dtype is None and dec.color.compute_dtype is None     # restored after the block
 
 
 def test_surface_depth_is_the_first_half_occupancy_crossing():

@@ -10,6 +10,7 @@ learnable (paper Sec. 3.1). Parameters are stored as plain typed arrays
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -37,8 +38,15 @@ class GaussianFourierFeatures(nn.Module):
         return torch.cat([torch.sin(proj), torch.cos(proj)], dim=-1)
 
 
+ROW_BUCKET = 1024
+
+
 class FeatureMLP(nn.Module):
-    """MLP on PE(x) with the interpolated feature added at every layer and PE(x) re-fed after a skip layer."""
+    """MLP on PE(x) with the interpolated feature added at every layer and PE(x) re-fed after a skip layer.
+    ``compute_dtype`` (None: float32) is the dtype of its layers' matmuls under autocast; the encoding (whose
+    phases reach tens of radians, beyond bfloat16's resolution) and the output stay float32."""
+
+    compute_dtype: torch.dtype | None = None
 
     def __init__(self, pe: GaussianFourierFeatures, feature_dim: int, hidden: int, layers: int, out_dim: int,
                  skips=(2,)):
@@ -52,12 +60,20 @@ class FeatureMLP(nn.Module):
 
     def forward(self, x: torch.Tensor, feature: torch.Tensor) -> torch.Tensor:
         e = self.pe(x)
-        h = e
-        for i, (lin, flin) in enumerate(zip(self.linears, self.feature_linears)):
-            h = self.act(lin(h)) + flin(feature)
-            if i in self.skips:
-                h = torch.cat([e, h], dim=-1)
-        return self.out(h)
+        with torch.autocast(x.device.type, self.compute_dtype, enabled=self.compute_dtype is not None):
+            n = len(e)
+            if self.compute_dtype is not None:
+                # cast once, not at each layer that reads them; rows padded to a multiple of ROW_BUCKET:
+                # oneDNN keeps kernels per matmul shape, 1.2 GB over 400 row counts (the colour stage's vary)
+                pad = (0, 0, 0, -n % ROW_BUCKET)
+                e = nn.functional.pad(e.to(self.compute_dtype), pad)
+                feature = nn.functional.pad(feature.to(self.compute_dtype), pad)
+            h = e
+            for i, (lin, flin) in enumerate(zip(self.linears, self.feature_linears)):
+                h = self.act(lin(h)) + flin(feature)
+                if i in self.skips:
+                    h = torch.cat([e, h], dim=-1)
+            return self.out(h)[:n].float()
 
 
 class Decoders(nn.Module):
@@ -72,6 +88,15 @@ class Decoders(nn.Module):
 
     def rgb(self, x: torch.Tensor, f_col: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(self.color(x, f_col))
+
+    @contextmanager
+    def computing_in(self, dtype: torch.dtype | None):
+        """Both MLPs' matmuls in ``dtype`` (None: float32) inside the block."""
+        self.geometry.compute_dtype = self.color.compute_dtype = dtype
+        try:
+            yield
+        finally:
+            self.geometry.compute_dtype = self.color.compute_dtype = None
 
     def freeze_geometry(self) -> None:
         """SLAM mode: the geometry MLP is fixed, its positional encoding is not."""
@@ -108,6 +133,28 @@ class Decoders(nn.Module):
             raise ValueError(f'{path}: unexpected tensors {sorted(missing)[:5]}')
         self.load_state_dict(state, strict=only is None)
         return self
+
+
+PRECISIONS = ('float32', 'bfloat16', 'auto')
+
+
+def mapping_dtype(precision: str, device: str | torch.device) -> torch.dtype | None:
+    """The matmul dtype a precision setting asks for on ``device`` (None: float32). 'auto' is bfloat16 only
+    where the device computes it natively (a CPU with AVX512-BF16 or AMX, a CUDA GPU that supports it):
+    elsewhere torch emulates it, slower than float32."""
+    if precision not in PRECISIONS:
+        raise ValueError(f'mapping precision must be one of {PRECISIONS}, got {precision!r}')
+    if precision == 'float32':
+        return None
+    if precision == 'bfloat16':
+        return torch.bfloat16
+    device = torch.device(device)
+    if device.type == 'cuda':
+        native = torch.cuda.is_bf16_supported()
+    else:
+        native = any(getattr(torch.cpu, name, lambda: False)()
+                     for name in ('_is_avx512_bf16_supported', '_is_amx_tile_supported'))
+    return torch.bfloat16 if native else None
 
 
 PRETRAINED_GEOMETRY = Path(__file__).with_name('weights') / 'geometry_decoder.safetensors'

@@ -14,7 +14,7 @@ import torch
 
 from loopy_msgs_py.slam_config import SlamConfig
 
-from .decoders import Decoders
+from .decoders import Decoders, mapping_dtype
 from .frame import PreparedFrame, sample_pixels
 from .neural_point_cloud import NeuralPointCloud, inverse_square_weights, weighted_rows
 from .rendering import decode_and_composite, sample_depths
@@ -172,6 +172,7 @@ class Mapper:
                                                cfg.seed)
         self.keyframes: list[Keyframe] = []
         self.rng = np.random.default_rng(cfg.seed)
+        self.dtype = mapping_dtype(cfg.mapping.precision, cfg.device)     # the decoders' matmuls in optimize
 
     def map(self, frame: PreparedFrame, T_wc: np.ndarray, index: int, iters: int | None = None,
             add: bool = True, is_keyframe: bool = False) -> dict:
@@ -213,26 +214,27 @@ class Mapper:
                                     {'params': [f_col], 'lr': mc.lr_col_feat}] + decoder_groups, fused=True)
         n_geo = int(round(iters * mc.geometry_fraction))
         loss_val = float('nan')
-        for it in range(iters):
-            geometry_stage = it < n_geo
-            rays = rays_ok[torch.as_tensor(self.rng.choice(len(rays_ok), min(mc.pixels, len(rays_ok)),
-                                                           replace=False))]
-            q = pool.samples(rays)
-            fc = None if geometry_stage else (lambda keep: pool.features(f_col, q[keep]))
-            res = decode_and_composite(dec, pool.x[rays], pool.z[rays], pool.features(f_geo, q), fc,
-                                       pool.sample_valid[rays], cfg.render, surface=mc.surface_weight > 0)
-            loss = (res.depth - pool.depth_obs[rays]).abs().mean()
-            if mc.surface_weight > 0:
-                ok = torch.isfinite(res.surface)
-                if ok.any():
-                    loss = loss + mc.surface_weight * (res.surface[ok] - pool.depth_obs[rays][ok]).abs().mean()
-            if not geometry_stage:
-                loss = loss + mc.lambda_m * (res.color - pool.rgb_obs[rays]).abs().sum(-1).mean()
-            opt = geo_opt if geometry_stage else col_opt
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            loss_val = float(loss.detach())
+        with dec.computing_in(self.dtype):
+            for it in range(iters):
+                geometry_stage = it < n_geo
+                rays = rays_ok[torch.as_tensor(self.rng.choice(len(rays_ok), min(mc.pixels, len(rays_ok)),
+                                                               replace=False))]
+                q = pool.samples(rays)
+                fc = None if geometry_stage else (lambda keep: pool.features(f_col, q[keep]))
+                res = decode_and_composite(dec, pool.x[rays], pool.z[rays], pool.features(f_geo, q), fc,
+                                           pool.sample_valid[rays], cfg.render, surface=mc.surface_weight > 0)
+                loss = (res.depth - pool.depth_obs[rays]).abs().mean()
+                if mc.surface_weight > 0:
+                    ok = torch.isfinite(res.surface)
+                    if ok.any():
+                        loss = loss + mc.surface_weight * (res.surface[ok] - pool.depth_obs[rays][ok]).abs().mean()
+                if not geometry_stage:
+                    loss = loss + mc.lambda_m * (res.color - pool.rgb_obs[rays]).abs().sum(-1).mean()
+                opt = geo_opt if geometry_stage else col_opt
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                loss_val = float(loss.detach())
         with torch.no_grad():
             self.cloud.f_geo[gi] = f_geo.detach()
             self.cloud.f_col[gi] = f_col.detach()

@@ -21,7 +21,7 @@ from loopy_msgs_py.output_files import write_bytes, write_image, write_point_clo
 from loopy_msgs_py.slam_config import SlamConfig
 
 from .checkpoint import submap_arrays
-from .decoders import decoders_for
+from .decoders import decoders_for, mapping_dtype
 from .frame import prepare_frame
 from .finalize import StoredFrame, color_vertices, fuse_submaps, image_quality, mesh_from_depth, refine, render_views
 from .mapping import preload_optimizer_runtime
@@ -33,6 +33,7 @@ from .submap import Submap, SubmapSet
 class MappingSession:
     def __init__(self, cfg: SlamConfig):
         self.cfg = cfg
+        mapping_dtype(cfg.mapping.precision, cfg.device)     # a bad setting is refused at start, not at frame 0
         preload_optimizer_runtime()
         torch.manual_seed(cfg.seed)
         self.decoders = decoders_for(cfg)

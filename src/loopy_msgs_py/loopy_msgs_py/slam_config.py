@@ -140,6 +140,9 @@ class MappingConfig:
     lr_col_feat: float = tunable(0.005, 'learning rate of the colour features', lo=0.0, hi=10.0)
     lr_color_decoder: float = tunable(0.005, 'learning rate of the colour decoder', lo=0.0, hi=10.0)
     lr_pe: float = tunable(0.005, 'learning rate of the colour decoder\'s positional encoding', lo=0.0, hi=10.0)
+    precision: str = tunable('float32', "the decoders' matmuls while mapping: 'float32' (the paper), 'bfloat16' "
+                             "(autocast; encodings, features, sums and the optimiser stay float32), or 'auto' "
+                             "(bfloat16 where the device computes it natively)", 'mapping_precision')
     pool_factor: int = tunable(4, 'neighbours are precomputed for pool_factor * pixels rays per frame',
                                lo=1, hi=1000)
     # end of capture (the paper gives no numbers for the refinement: all global keyframes, a longer run)

@@ -26,6 +26,7 @@
     tracking_pixel_sampling: gradient
     tracking_gradient_pool: 20000
     mapping_pixels: 2000
+    mapping_precision: auto
     color_hidden: 32
     submap_translation_m: 0.3
     submap_rotation_deg: 20.0
