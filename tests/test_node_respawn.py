@@ -75,14 +75,16 @@ def test_a_mapper_frozen_for_seconds_at_a_time_does_not_stall_a_live_tracker(tmp
     """Live at rate 0.05 (a frame every 0.67 s, slower than the tracker's 0.2 to 0.5 s): from the first frame on,
     the mapper is stopped (SIGSTOP) for 5 s, runs 0.3 s, and so on, so a mapping step takes 5 s and more. The
     tracker never waits for it: it tracks most frames as they come, against the models it has (a tracker that
-    waited for each model would track about one frame per freeze)."""
+    waited for each model would track about one frame per freeze). The mapper's own count is read from its
+    checkpoint when the bag has ended, before it runs again: after that it is no longer frozen and maps the
+    frames it holds until it is stopped (the faster it maps, the more of them: docs/deviations.md 50)."""
     import threading
     out = tmp_path / 'run'
     proc = subprocess.Popen([str(VENV_BIN / 'loopy-slam'), 'run', '--bag', str(BUNDLED_BAG), '--preset', 'cpu',
                              '--out', str(out), '--rate', '0.05', '--duration', '1.5', '--no-finalize',
                              '--no-loop-closure', '--domain-id', ros_env['ROS_DOMAIN_ID']],
                             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    frozen = []
+    frozen, mapped_while_frozen = [], []
 
     def freeze():                  # from the first frame on (a frozen mapper would hold up the start's discovery)
         player = out / 'logs' / 'player.log'
@@ -95,9 +97,12 @@ def test_a_mapper_frozen_for_seconds_at_a_time_does_not_stall_a_live_tracker(tmp
             os.kill(mapper, signal.SIGSTOP)
             frozen.append(time.monotonic())
             time.sleep(5.0)
-            os.kill(mapper, signal.SIGCONT)
             if (out / 'player_summary.json').exists():
+                session = out / 'mapper' / 'checkpoint' / 'session.json'
+                mapped_while_frozen.append(json.loads(session.read_text())['mapped'] if session.exists() else 0)
+                os.kill(mapper, signal.SIGCONT)
                 return
+            os.kill(mapper, signal.SIGCONT)
             time.sleep(0.3)
 
     thread = threading.Thread(target=freeze)
@@ -108,6 +113,6 @@ def test_a_mapper_frozen_for_seconds_at_a_time_does_not_stall_a_live_tracker(tmp
     m = json.loads((out / 'metrics.json').read_text())
     assert len(frozen) >= 3, frozen
     assert m['frames_in'] == 46 and m['frames_tracked'] >= 0.8 * m['frames_in'], m
-    saved = out / 'mapper' / 'submaps.json'
-    mapped = json.loads(saved.read_text())['mapped'] if saved.exists() else 0
-    assert mapped < m['frames_tracked'] / 5, mapped      # the mapper was the slow one, the tracker went on
+    assert (out / 'mapper' / 'submaps.json').exists()      # the map is saved on the stop
+    # the mapper was the slow one, the tracker went on
+    assert mapped_while_frozen and mapped_while_frozen[0] < m['frames_tracked'] / 5, mapped_while_frozen
