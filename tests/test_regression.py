@@ -19,6 +19,7 @@ from loopy_msgs_py.process_env import ros_environment
 
 pytestmark = pytest.mark.timeout(3600)       # a test may include a 20-minute graph run
 EXPECTED = json.loads((REPO / 'bags' / 'expected' / f'{BUNDLED_BAG.name}.json').read_text())
+REAL_BAG = REPO / 'bags' / 'tum_fr1_rpy_300'
 FRAMES = 300
 DDS_ONLY_KEYS = {'nodes_run', 'nodes_missing', 'processes', 'respawns', 'topics_recorded', 'latency_p50_s',
                  'latency_p95_s'}
@@ -121,6 +122,17 @@ def test_first_100_frames_through_both_drivers(tmp_path_factory):
         assert rec.get(topic, ('', 0))[1] > 0, topic
     assert m_dds['ate_rmse_m'] <= EXPECTED['ate_rmse_m_first_100_no_lc'] + EXPECTED['first_100_tolerance_m']
     assert abs(m_dds['sim3_scale'] - 1) <= EXPECTED['sim3_scale_tolerance']
+
+
+def test_real_kinect_slice_through_the_graph(tmp_path_factory):
+    """Real data in every clone: the shipped 300 frames of TUM fr1/rpy (bags/README.md), the whole graph in
+    lockstep with loop closure, no end of capture (about 2 minutes). Every frame tracked, loops closed, and the
+    ATE within 1 cm of the recorded figure (two runs here: 3.326 and 3.326 cm)."""
+    expected = json.loads((REPO / 'bags' / 'expected' / f'{REAL_BAG.name}.json').read_text())
+    _, m = run_graph(tmp_path_factory, 'real', '--no-finalize', bag=REAL_BAG)
+    assert m['frames_in'] == m['frames_tracked'] == expected['frames'] and m['frames_lost'] == 0, m
+    assert m['loops_accepted'] >= 1, m
+    assert m['ate_rmse_m'] <= expected['ate_rmse_m'] + expected['tolerance_m'], m['ate_rmse_m']
 
 
 def bag_with_wheel_odometry(src, out, frames: int, rng) -> None:
