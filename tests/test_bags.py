@@ -80,3 +80,18 @@ def test_bundled_bag_contents():
     first = next(iter_bag(BUNDLED_BAG, {topics.COLOR_INFO})).decode()
     assert (first.width, first.height) == (320, 240)
     assert (BUNDLED_BAG / 'gt_mesh.ply').exists()
+
+
+def test_real_bag_contents():
+    """The shipped real slice: 300 frames under issue 10's 25 MB, with the Kinect's distortion in camera_info
+    (the graph undistorts from it) and the ground truth for scoring."""
+    from conftest import REPO
+    bag = REPO / 'bags' / 'tum_fr1_rpy_300'
+    t = bag_topics(bag)
+    for topic in (topics.COLOR_IMAGE + '/compressed', topics.DEPTH_IMAGE + '/compressedDepth', topics.COLOR_INFO,
+                  topics.GROUND_TRUTH_POSE):
+        assert t[topic][1] == 300, topic
+    assert sum(p.stat().st_size for p in bag.iterdir()) < 25e6
+    info = next(iter_bag(bag, {topics.COLOR_INFO})).decode()
+    assert (info.width, info.height) == (320, 240) and info.distortion_model == 'plumb_bob'
+    assert np.allclose(info.d, [0.2624, -0.9531, -0.0054, 0.0026, 1.1633])
