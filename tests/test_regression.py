@@ -1,9 +1,9 @@
-"""Regression on the bundled loop bag, guarded by the figures measured and recorded in
-bags/expected/synthetic_room_loop.json.
+"""Regression on the bundled loop bag and the shipped real slice, guarded by the figures measured and recorded
+in bags/expected/synthetic_room_loop.json and tum_fr1_rpy_300.json.
 
 Default set: the first 100 frames without loop closure, through the DDS graph (bag in, bag out, lockstep) and
 through loopy-offline (the sessions in one process): the two drivers agree within a millimetre per pose, and
-the ATE holds. Slow set (``-m slow``, about an hour): all 300 frames with loop closure and the end of capture
+the ATE holds; and the real slice's 300 frames through the graph with loop closure. Slow set (``-m slow``, about an hour): all 300 frames with loop closure and the end of capture
 through both drivers, without loop closure through the graph, and two 3-second graph runs that must repeat.
 """
 import json
