@@ -11,6 +11,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 BUNDLED_BAG = REPO / 'bags' / 'synthetic_room_loop'
+REAL_BAG = REPO / 'bags' / 'tum_fr1_rpy_300'      # 300 real Kinect frames (bags/README.md)
 VENV_BIN = Path(sys.executable).parent
 _domains = itertools.count()
 # the product uses the user's discovery range; tests keep their graphs on this host

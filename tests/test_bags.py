@@ -85,8 +85,7 @@ def test_bundled_bag_contents():
 def test_real_bag_contents():
     """The shipped real slice: 300 frames under issue 10's 25 MB, with the Kinect's distortion in camera_info
     (the graph undistorts from it) and the ground truth for scoring."""
-    from conftest import REPO
-    bag = REPO / 'bags' / 'tum_fr1_rpy_300'
+    from conftest import REAL_BAG as bag
     t = bag_topics(bag)
     for topic in (topics.COLOR_IMAGE + '/compressed', topics.DEPTH_IMAGE + '/compressedDepth', topics.COLOR_INFO,
                   topics.GROUND_TRUTH_POSE):

@@ -3,15 +3,16 @@ in bags/expected/synthetic_room_loop.json and tum_fr1_rpy_300.json.
 
 Default set: the first 100 frames without loop closure, through the DDS graph (bag in, bag out, lockstep) and
 through loopy-offline (the sessions in one process): the two drivers agree within a millimetre per pose, and
-the ATE holds; and the real slice's 300 frames through the graph with loop closure. Slow set (``-m slow``, about an hour): all 300 frames with loop closure and the end of capture
-through both drivers, without loop closure through the graph, and two 3-second graph runs that must repeat.
+the ATE holds; and the real slice's 300 frames through the graph with loop closure. Slow set (``-m slow``,
+about an hour): all 300 frames with loop closure and the end of capture through both drivers, without loop
+closure through the graph, and two 3-second graph runs that must repeat.
 """
 import json
 
 import numpy as np
 import pytest
 
-from conftest import BUNDLED_BAG, REPO, next_domain_id, recorded_submap_ids, run_exe
+from conftest import BUNDLED_BAG, REAL_BAG, REPO, next_domain_id, recorded_submap_ids, run_exe
 from loopy_msgs_py import topics
 from loopy_msgs_py.bags.bag_io import bag_topics
 from loopy_msgs_py.evaluation.trajectory_metrics import read_tum_trajectory
@@ -19,7 +20,6 @@ from loopy_msgs_py.process_env import ros_environment
 
 pytestmark = pytest.mark.timeout(3600)       # a test may include a 20-minute graph run
 EXPECTED = json.loads((REPO / 'bags' / 'expected' / f'{BUNDLED_BAG.name}.json').read_text())
-REAL_BAG = REPO / 'bags' / 'tum_fr1_rpy_300'
 FRAMES = 300
 DDS_ONLY_KEYS = {'nodes_run', 'nodes_missing', 'processes', 'respawns', 'topics_recorded', 'latency_p50_s',
                  'latency_p95_s'}
